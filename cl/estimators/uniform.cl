@@ -1,0 +1,20 @@
+/* uniform: every light with pmf 1/N (the seed's direct_illumination_1L). */
+
+LightChoice light_sampler_sample(const Scene *s, const ShadingPoint *sp, float u)
+{
+    LightChoice c;
+    int n = s->num_lights;
+    if (n == 0) {
+        c.light = NO_LIGHT;
+        c.pmf = 0.0f;
+        return c;
+    }
+    c.light = min((int)(u * (float)n), n - 1);
+    c.pmf = 1.0f / (float)n;
+    return c;
+}
+
+float light_sampler_pmf(const Scene *s, const ShadingPoint *sp, int light)
+{
+    return (light >= 0 && light < s->num_lights) ? 1.0f / (float)s->num_lights : 0.0f;
+}

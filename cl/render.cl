@@ -1,0 +1,36 @@
+/* Entry point: one pass of num_samples samples for each pixel in a list. Work-item i renders
+ * pixel pixels[i] (a region's pixels, or all of them) and writes each sample's radiance, so
+ * the host can merge samples in float64 in sample order, whatever the pass size. */
+
+kernel void render_pass(global const float *tri_verts, global const int *tri_material,
+                        global const int *tri_light, global const BVHNode *nodes,
+                        global const Material *materials, global const Light *lights,
+                        int num_triangles, int num_lights, global const Camera *camera,
+                        global const uint *pixels, uint num_pixels, uint seed, uint sample0,
+                        uint num_samples, global float *out, global uint *shadow_ray_count)
+{
+    uint i = get_global_id(0);
+    if (i >= num_pixels)
+        return;
+    Scene s;
+    s.tri_verts = tri_verts;
+    s.tri_material = tri_material;
+    s.tri_light = tri_light;
+    s.nodes = nodes;
+    s.materials = materials;
+    s.lights = lights;
+    s.num_triangles = num_triangles;
+    s.num_lights = num_lights;
+    uint pixel = pixels[i];
+    uint px = pixel % (uint)camera->width;
+    uint py = pixel / (uint)camera->width;
+    uint rays = 0u;
+    for (uint k = 0u; k < num_samples; ++k) {
+        Rng rng = rng_init(seed, RNG_STREAM_RENDER, pixel, sample0 + k);
+        float2 jitter = rng_next2(&rng);
+        Ray ray = camera_ray(camera, (float)px + jitter.x, (float)py + jitter.y);
+        float3 L = radiance(&s, ray, &rng, &rays);
+        vstore3(L, (size_t)k * num_pixels + i, out);
+    }
+    shadow_ray_count[i] = rays;
+}

@@ -1,0 +1,87 @@
+/* Struct layouts shared by every kernel. Each stored struct is mirrored by a numpy dtype in
+ * manylights/buffers.py, and tests/test_layouts.py checks both against the device's sizeof
+ * and offsetof. Stored vectors are float[3] (never float3, whose size is 16 bytes) and are
+ * loaded with vload3. */
+
+typedef struct {
+    float bmin[3];
+    int first;   /* interior: index of the left child (the right is first + 1); leaf: first triangle */
+    float bmax[3];
+    int count;   /* 0 for an interior node, else the number of triangles in the leaf */
+} BVHNode;
+
+#define LIGHT_PARALLELOGRAM 0
+#define LIGHT_TRIANGLE 1
+#define LIGHT_POINT 2
+
+typedef struct {
+    float p[3];        /* corner of an area light, position of a point light */
+    int type;          /* LIGHT_* */
+    float e1[3];
+    float area;        /* 0 for a point light */
+    float e2[3];
+    float power;       /* emitted power (luminance), for power-proportional choice */
+    float n[3];        /* unit normal, the side an area light emits on */
+    int pad0;
+    float emission[3]; /* radiance (area) or intensity (point) */
+    int pad1;
+} Light;
+
+typedef struct {
+    float reflectance[3];
+    int twosided;
+} Material;
+
+typedef struct {
+    float origin[3];
+    float tan_x;       /* half-extent of the film at unit distance, right */
+    float forward[3];
+    float tan_y;       /* half-extent of the film at unit distance, up */
+    float right[3];
+    int width;
+    float up[3];
+    int height;
+} Camera;
+
+/* "No light": the explicit sentinel a light sampler returns with pmf 0. */
+#define NO_LIGHT (-1)
+
+typedef struct {
+    int light;
+    float pmf;
+} LightChoice;
+
+/* The scene as the kernels see it: a private struct of pointers into global buffers. */
+typedef struct {
+    global const float *tri_verts;   /* 9 floats per triangle, in BVH order */
+    global const int *tri_material;  /* BVH order */
+    global const int *tri_light;     /* BVH order; NO_LIGHT where the triangle does not emit */
+    global const BVHNode *nodes;
+    global const Material *materials;
+    global const Light *lights;
+    int num_triangles;
+    int num_lights;
+} Scene;
+
+typedef struct {
+    float3 p;
+    float3 n;        /* geometric normal, turned towards wo for two-sided materials */
+    float3 wo;       /* towards the viewer */
+    float3 albedo;
+    int material;
+} ShadingPoint;
+
+typedef struct {
+    float3 o;
+    float3 d;
+    float tmin;
+    float tmax;
+} Ray;
+
+typedef struct {
+    float t;
+    int tri;         /* NO_HIT when nothing was hit */
+    float b1, b2;    /* barycentrics of v1 and v2 */
+} Hit;
+
+#define NO_HIT (-1)

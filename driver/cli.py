@@ -1,0 +1,147 @@
+"""The `manylights` command line: a thin layer over the library API."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+from pathlib import Path
+
+from . import __version__
+from .errors import ManylightsError
+
+EXIT_USAGE = 2
+
+
+def _defines(items) -> dict[str, str]:
+    out = {}
+    for it in items or []:
+        if "=" not in it:
+            raise ManylightsError(f"-D expects name=value (got '{it}')")
+        k, v = it.split("=", 1)
+        out[k.strip()] = v.strip()
+    return out
+
+
+class StopFlag:
+    """The first Ctrl-C (or SIGTERM) asks the render to stop after the current pass and write
+    what it has; a second Ctrl-C aborts at once."""
+
+    def __init__(self):
+        self.requested = False
+
+    def __call__(self) -> bool:
+        return self.requested
+
+    def _handle(self, signum, frame):
+        if self.requested and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.requested = True
+        print("\nmanylights: stopping after this pass (Ctrl-C again to abort)", file=sys.stderr)
+
+    def install(self):
+        signal.signal(signal.SIGINT, self._handle)
+        signal.signal(signal.SIGTERM, self._handle)
+
+
+def cmd_render(args) -> int:
+    from .output import write_exr, write_json, write_png
+    from .render import render
+    from .xmlscene import load_scene
+
+    if args.spp is not None and args.spp < 1:
+        raise ManylightsError(f"--spp must be at least 1 (got {args.spp})")
+    if args.pass_size is not None and args.pass_size < 1:
+        raise ManylightsError(f"--pass-size must be at least 1 (got {args.pass_size})")
+    scene = load_scene(args.scene, _defines(args.define))
+    out = Path(args.output or Path(args.scene).with_suffix(".exr").name)
+    png = Path(args.png) if args.png else out.with_suffix(".png")
+    js = Path(args.json) if args.json else out.with_suffix(".json")
+    if out.suffix.lower() != ".exr":
+        raise ManylightsError(f"{out}: the output must be an .exr file")
+    for p in (out, png, js):
+        if not (p.parent if str(p.parent) else Path(".")).is_dir():
+            raise ManylightsError(f"{p}: output folder '{p.parent}' does not exist")
+    stop = StopFlag()
+    stop.install()
+    result = render(scene, args.estimator, spp=args.spp, seed=args.seed,
+                    pass_size=args.pass_size, device=args.device,
+                    progress=not args.quiet, should_stop=stop)
+    meta = result.metadata
+    write_exr(out, result)
+    if not args.no_png:
+        write_png(png, result.mean, args.exposure, {f"manylights:{k}": meta[k] for k in
+                                                    ("scene", "estimator", "spp", "seed")})
+    record = dict(meta, output=str(out), png=None if args.no_png else str(png))
+    write_json(js, record)
+    if not args.quiet:
+        state = "PARTIAL " if result.partial else ""
+        print(f"{state}{out}: {meta['spp']} spp, {meta['estimator']}, "
+              f"{meta['seconds']:.2f} s ({meta['kernel_seconds']:.2f} s kernel), "
+              f"{meta['samples_per_second'] / 1e6:.2f} M samples/s, "
+              f"{meta['shadow_rays_per_second'] / 1e6:.2f} M shadow rays/s, "
+              f"{meta['nonfinite_samples']} non-finite samples", file=sys.stderr)
+    return 0
+
+
+def cmd_devices(args) -> int:
+    from .device import describe, list_devices, select_device
+    default = select_device(None)
+    for p, d in list_devices():
+        mark = "*" if (p.int_ptr, d.int_ptr) == (default[0].int_ptr, default[1].int_ptr) else " "
+        print(f"{mark} {describe(p, d)}  ({d.version.strip()}, {d.max_compute_units} compute units)")
+    return 0
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, with usage errors on one line like every other error."""
+
+    def error(self, message):
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .estimators import REGISTRY
+    ap = _Parser(prog="manylights", description=(
+        "A many-light renderer: which light gets the shadow ray, and what each answer costs."))
+    ap.add_argument("--version", action="version", version=f"manylights {__version__}")
+    sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    r = sub.add_parser("render", help="render a scene file to EXR, PNG and a JSON record")
+    r.add_argument("scene", help="scene file (Mitsuba 3 XML subset)")
+    r.add_argument("--estimator", default="uniform", choices=sorted(REGISTRY),
+                   help="direct-light estimator (default: uniform)")
+    r.add_argument("--spp", type=int, default=None, help="samples per pixel (default: the scene's)")
+    r.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    r.add_argument("-o", "--output", help="output EXR (default: SCENE_NAME.exr here)")
+    r.add_argument("--png", help="PNG preview (default: the output with .png)")
+    r.add_argument("--no-png", action="store_true", help="write no PNG preview")
+    r.add_argument("--json", help="JSON run record (default: the output with .json)")
+    r.add_argument("--exposure", type=float, default=0.0, help="PNG exposure in stops")
+    r.add_argument("--device", help="OpenCL device whose 'platform: name' contains this")
+    r.add_argument("--pass-size", type=int, default=None, help="samples per pixel per pass")
+    r.add_argument("-D", "--define", action="append", metavar="NAME=VALUE",
+                   help="set a scene parameter ($NAME), as Mitsuba's -D")
+    r.add_argument("-q", "--quiet", action="store_true", help="no progress bar or summary")
+    r.set_defaults(func=cmd_render)
+
+    d = sub.add_parser("devices", help="list OpenCL devices (* marks the default)")
+    d.set_defaults(func=cmd_devices)
+    return ap
+
+
+def main(argv=None) -> int:
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    try:
+        return args.func(args)
+    except ManylightsError as e:
+        print(f"manylights: error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("manylights: aborted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

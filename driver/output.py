@@ -1,0 +1,138 @@
+"""Writing a render: EXR (mean, variance of the mean, sample count, metadata), sRGB PNG
+preview, JSON run record. Every file is written to a temporary name beside its target and
+renamed into place, so a crash never leaves a half-written image."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ManylightsError
+
+os.environ.setdefault("COLOUR_SCIENCE__FILTER_USAGE_WARNINGS", "True")
+
+EXR_CHANNELS = ("R", "G", "B", "variance.R", "variance.G", "variance.B", "samples")
+# Run-record fields stored as EXR attributes, prefixed "manylights:".
+EXR_FIELDS = ("scene", "estimator", "integrator", "spp", "spp_requested", "seed", "seconds",
+              "kernel_seconds", "device", "version", "partial", "defines", "nonfinite_samples",
+              "shadow_rays", "pass_size")
+
+
+@contextmanager
+def atomic_path(path: str | os.PathLike):
+    """Yield a temporary path with the same suffix beside `path`; rename it over `path` only
+    when the block finishes without an exception."""
+    path = Path(path)
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise ManylightsError(f"{path}: output folder '{parent}' does not exist")
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".partial{path.suffix}",
+                               dir=parent)
+    os.close(fd)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _set_attribute(spec, name: str, value) -> None:
+    if isinstance(value, bool):
+        spec.attribute(name, int(value))
+    elif isinstance(value, (int, np.integer)) and -2**31 <= int(value) < 2**31:
+        spec.attribute(name, int(value))
+    elif isinstance(value, (float, np.floating)):
+        spec.attribute(name, float(value))
+    else:
+        spec.attribute(name, str(value))
+
+
+def _write_image(path: str, pixels: np.ndarray, channel_names, metadata: dict, fmt) -> None:
+    import OpenImageIO as oiio
+    h, w, c = pixels.shape
+    spec = oiio.ImageSpec(w, h, c, fmt)
+    spec.channelnames = tuple(channel_names)
+    for k, v in metadata.items():
+        _set_attribute(spec, k, v)
+    with atomic_path(path) as tmp:
+        out = oiio.ImageOutput.create(tmp)
+        if out is None:
+            raise ManylightsError(f"{path}: cannot write this format ({oiio.geterror()})")
+        try:
+            if not out.open(tmp, spec) or not out.write_image(pixels):
+                raise ManylightsError(f"{path}: write failed ({out.geterror()})")
+        finally:
+            out.close()
+
+
+def exr_metadata(meta: dict) -> dict:
+    return {f"manylights:{k}": meta[k] for k in EXR_FIELDS if k in meta}
+
+
+def write_exr(path, result) -> None:
+    import OpenImageIO as oiio
+    pixels = np.concatenate([result.mean, result.variance, result.samples[..., None]], axis=2)
+    pixels = pixels.astype(np.float32)
+    if not np.isfinite(pixels).all():
+        raise AssertionError("non-finite value reached the EXR writer (a bug in manylights)")
+    _write_image(str(path), pixels, EXR_CHANNELS, exr_metadata(result.metadata), oiio.FLOAT)
+
+
+def to_srgb8(rgb: np.ndarray, exposure: float = 0.0) -> np.ndarray:
+    """Linear RGB -> 8-bit sRGB, scaled by 2^exposure; values past white are clipped (a
+    display transform, not a change to the data)."""
+    import colour
+    x = np.clip(np.asarray(rgb, np.float64) * (2.0 ** exposure), 0.0, 1.0)
+    enc = colour.cctf_encoding(x, function="sRGB")
+    return np.round(np.asarray(enc) * 255.0).astype(np.uint8)
+
+
+def write_png(path, rgb: np.ndarray, exposure: float = 0.0, metadata: dict | None = None) -> None:
+    import OpenImageIO as oiio
+    md = {k: str(v) for k, v in (metadata or {}).items()}  # PNG keeps string attributes only
+    md["manylights:exposure"] = str(exposure)
+    _write_image(str(path), to_srgb8(rgb, exposure), ("R", "G", "B"), md, oiio.UINT8)
+
+
+def _jsonable(v):
+    if isinstance(v, (np.integer,)):
+        return int(v)
+    if isinstance(v, (np.floating,)):
+        v = float(v)
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
+
+
+def write_json(path, record: dict) -> None:
+    with atomic_path(path) as tmp:
+        with open(tmp, "w", encoding="utf-8") as f:
+            json.dump({k: _jsonable(v) for k, v in record.items()}, f, indent=2, sort_keys=True)
+            f.write("\n")
+
+
+def read_exr(path) -> tuple[dict[str, np.ndarray], dict]:
+    """Channels by name (EXR may reorder them) and the manylights metadata of an EXR."""
+    import OpenImageIO as oiio
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        raise ManylightsError(f"{path}: cannot read image ({oiio.geterror()})")
+    try:
+        spec = inp.spec()
+        data = inp.read_image(oiio.FLOAT)
+        names = list(spec.channelnames)
+        meta = {a.name: a.value for a in spec.extra_attribs if a.name.startswith("manylights:")}
+    finally:
+        inp.close()
+    if data is None:
+        raise ManylightsError(f"{path}: cannot read image pixels")
+    data = np.asarray(data).reshape(spec.height, spec.width, spec.nchannels)
+    return {n: data[..., i] for i, n in enumerate(names)}, meta

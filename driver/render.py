@@ -1,0 +1,210 @@
+"""Rendering: device buffers for a scene, passes of samples, float64 accumulation.
+
+A pass is (seed, first sample index, sample count, pixel list): any process holding the
+scene can render any pass, and the result depends only on those numbers.
+"""
+
+from __future__ import annotations
+
+import platform
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import __version__
+from . import estimators as est
+from .accumulate import Accumulator
+from .buffers import (BVH_NODE_DTYPE, camera_record, light_records, material_records)
+from .bvh import build_bvh
+from .device import get_context
+from .errors import ManylightsError
+from .kernels import build, render_program_spec
+from .progress import Progress
+from .scene import Scene
+
+LOCAL_SIZE = 64
+# Samples (pixels x spp, weighted by shadow rays per sample) one pass aims at: big enough to
+# keep the device busy, small enough for a responsive progress bar and Ctrl-C.
+SAMPLES_PER_PASS = 1 << 20
+
+
+@dataclass
+class PassResult:
+    samples: np.ndarray     # (k, P, 3) float32, sample-major
+    shadow_rays: int
+    kernel_seconds: float
+
+
+class Renderer:
+    """A scene on a device, ready to render passes with one estimator."""
+
+    def __init__(self, scene: Scene, estimator: str = "uniform", device: str | None = None):
+        import pyopencl as cl
+        self.scene = scene
+        self.estimator = est.get(estimator)
+        self.ctx, self.queue, self.device_info = get_context(device)
+        self.spec = render_program_spec(scene, estimator)
+
+        t0 = time.perf_counter()
+        self.bvh = build_bvh(scene.triangles)
+        self.bvh_seconds = time.perf_counter() - t0
+        order = self.bvh.order
+        tri_verts = np.ascontiguousarray(scene.triangles[order], np.float32).reshape(-1)
+        tri_material = np.ascontiguousarray(scene.tri_material[order], np.int32)
+        tri_light = np.ascontiguousarray(scene.tri_light[order], np.int32)
+        nodes = np.ascontiguousarray(self.bvh.nodes, BVH_NODE_DTYPE)
+
+        mf = cl.mem_flags
+        ro = mf.READ_ONLY | mf.COPY_HOST_PTR
+
+        def buf(a):
+            a = np.ascontiguousarray(a)
+            if a.nbytes == 0:  # OpenCL refuses zero-size buffers
+                a = np.zeros(1, a.dtype)
+            return cl.Buffer(self.ctx, ro, hostbuf=a)
+
+        self.buffers = {
+            "tri_verts": buf(tri_verts), "tri_material": buf(tri_material),
+            "tri_light": buf(tri_light), "nodes": buf(nodes),
+            "materials": buf(material_records(scene)), "lights": buf(light_records(scene.lights)),
+            "camera": buf(camera_record(scene.sensor)),
+        }
+        self.width = scene.sensor.width
+        self.height = scene.sensor.height
+        self.num_pixels = self.width * self.height
+        self.all_pixels = np.arange(self.num_pixels, dtype=np.uint32)
+        self._pixel_buffers = {}
+
+        t0 = time.perf_counter()
+        self.program = build(self.ctx, self.spec)
+        self.kernel = cl.Kernel(self.program, "render_pass")
+        self.compile_seconds = time.perf_counter() - t0
+
+    @property
+    def shadow_rays_per_sample(self) -> int:
+        """Upper bound on shadow rays per camera sample, for sizing passes."""
+        return max(len(self.scene.lights), 1) if not self.estimator.selects_one else 1
+
+    def default_pass_size(self, num_pixels: int | None = None) -> int:
+        n = num_pixels or self.num_pixels
+        return max(1, SAMPLES_PER_PASS // (n * self.shadow_rays_per_sample))
+
+    def _pixels_buffer(self, pixels: np.ndarray | None):
+        import pyopencl as cl
+        if pixels is None:
+            pixels = self.all_pixels
+        key = pixels.ctypes.data, pixels.shape[0]
+        if key not in self._pixel_buffers:
+            self._pixel_buffers[key] = (pixels, cl.Buffer(
+                self.ctx, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR,
+                hostbuf=np.ascontiguousarray(pixels, np.uint32)))
+        return self._pixel_buffers[key][1], pixels.shape[0]
+
+    def run_pass(self, seed: int, sample0: int, count: int,
+                 pixels: np.ndarray | None = None) -> PassResult:
+        import pyopencl as cl
+        if count < 1:
+            raise ValueError("a pass needs at least one sample")
+        if not (0 <= sample0 and sample0 + count <= 2**32 and 0 <= seed < 2**32):
+            raise ManylightsError("seed and sample indices must fit in 32 bits")
+        pix_buf, n = self._pixels_buffer(pixels)
+        out = np.empty((count, n, 3), np.float32)
+        rays = np.empty(n, np.uint32)
+        out_buf = cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY, out.nbytes)
+        rays_buf = cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY, rays.nbytes)
+        b = self.buffers
+        self.kernel.set_args(
+            b["tri_verts"], b["tri_material"], b["tri_light"], b["nodes"], b["materials"],
+            b["lights"], np.int32(self.scene.num_triangles), np.int32(len(self.scene.lights)),
+            b["camera"], pix_buf, np.uint32(n), np.uint32(seed), np.uint32(sample0),
+            np.uint32(count), out_buf, rays_buf)
+        global_size = ((n + LOCAL_SIZE - 1) // LOCAL_SIZE) * LOCAL_SIZE
+        ev = cl.enqueue_nd_range_kernel(self.queue, self.kernel, (global_size,), (LOCAL_SIZE,))
+        cl.enqueue_copy(self.queue, out, out_buf, wait_for=[ev])
+        cl.enqueue_copy(self.queue, rays, rays_buf, wait_for=[ev])
+        self.queue.finish()
+        kernel_seconds = (ev.profile.end - ev.profile.start) * 1e-9
+        return PassResult(out, int(rays.sum(dtype=np.int64)), kernel_seconds)
+
+
+@dataclass
+class RenderResult:
+    mean: np.ndarray          # (H, W, 3) float64
+    variance: np.ndarray      # (H, W, 3) float64, variance of the pixel mean
+    samples: np.ndarray       # (H, W) int64 samples accumulated per pixel
+    metadata: dict = field(default_factory=dict)
+
+    @property
+    def partial(self) -> bool:
+        return bool(self.metadata.get("partial", False))
+
+
+def render(scene: Scene, estimator: str = "uniform", spp: int | None = None, seed: int = 0,
+           pass_size: int | None = None, device: str | None = None,
+           renderer: Renderer | None = None, progress: bool = False,
+           should_stop=None) -> RenderResult:
+    """Render `spp` samples per pixel (default: the scene's) in passes.
+
+    `should_stop()` is asked after every pass; when it says yes, the render ends there and
+    its result is marked partial."""
+    wall0 = time.perf_counter()
+    spp = scene.sensor.spp if spp is None else int(spp)
+    if spp < 1:
+        raise ManylightsError(f"spp must be at least 1 (got {spp})")
+    r = renderer or Renderer(scene, estimator, device)
+    k = pass_size or r.default_pass_size()
+    acc = Accumulator(r.num_pixels)
+    bar = Progress(spp, enabled=progress)
+    kernel_seconds = 0.0
+    shadow_rays = 0
+    done = 0
+    partial = False
+    while done < spp:
+        count = min(k, spp - done)
+        res = r.run_pass(seed, done, count)
+        acc.add(res.samples)
+        kernel_seconds += res.kernel_seconds
+        shadow_rays += res.shadow_rays
+        done += count
+        elapsed = time.perf_counter() - wall0
+        bar.update(done, done * r.num_pixels / max(elapsed, 1e-9))
+        if done < spp and should_stop is not None and should_stop():
+            partial = True
+            break
+    wall = time.perf_counter() - wall0
+    samples_total = done * r.num_pixels
+    bar.close()
+    h, w = r.height, r.width
+    meta = {
+        "scene": scene.path or "<memory>",
+        "estimator": r.estimator.name,
+        "integrator": scene.integrator,
+        "spp": done,
+        "spp_requested": spp,
+        "seed": seed,
+        "pass_size": k,
+        "partial": partial,
+        "seconds": wall,
+        "wall_seconds": wall,
+        "kernel_seconds": kernel_seconds,
+        "compile_seconds": r.compile_seconds,
+        "bvh_seconds": r.bvh_seconds,
+        "samples_per_second": samples_total / wall if wall > 0 else 0.0,
+        "shadow_rays": shadow_rays,
+        "shadow_rays_per_second": shadow_rays / wall if wall > 0 else 0.0,
+        "nonfinite_samples": acc.nonfinite,
+        "device": str(r.device_info),
+        "device_version": r.device_info.version,
+        "defines": " ".join(r.spec.options),
+        "kernel_cache_key": r.spec.cache_key(),
+        "num_lights": len(scene.lights),
+        "num_triangles": scene.num_triangles,
+        "skipped_degenerate_triangles": scene.skipped_degenerate,
+        "width": w,
+        "height": h,
+        "version": __version__,
+        "host": platform.node(),
+    }
+    return RenderResult(acc.mean().reshape(h, w, 3), acc.variance_of_mean().reshape(h, w, 3),
+                        acc.count.reshape(h, w), meta)

@@ -1,0 +1,10 @@
+"""Tiny test kernels around the device functions of cl/, built from the same sources."""
+
+import pyopencl as cl
+
+from manylights.kernels import COMMON_HEAD, assemble
+
+
+def build_test_program(ctx, kernel_source: str, defines=(), files=COMMON_HEAD):
+    src = assemble(list(files)) + '\n#line 1 "test-kernel"\n' + kernel_source
+    return cl.Program(ctx, src).build(options=["-D" + d for d in defines])
