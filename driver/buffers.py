@@ -9,10 +9,8 @@ import math
 
 import numpy as np
 
+from .bvh import BVH_NODE_DTYPE
 from .scene import LIGHT_POINT, Lights, Scene, Sensor
-
-BVH_NODE_DTYPE = np.dtype([("bmin", "<f4", (3,)), ("first", "<i4"),
-                           ("bmax", "<f4", (3,)), ("count", "<i4")])
 
 LIGHT_DTYPE = np.dtype([("p", "<f4", (3,)), ("type", "<i4"),
                         ("e1", "<f4", (3,)), ("area", "<f4"),

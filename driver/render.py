@@ -15,8 +15,8 @@ import numpy as np
 from . import __version__
 from . import estimators as est
 from .accumulate import Accumulator
-from .buffers import (BVH_NODE_DTYPE, camera_record, light_records, material_records)
-from .bvh import build_bvh
+from .buffers import camera_record, light_records, material_records
+from .bvh import BVH_NODE_DTYPE, build_bvh
 from .device import get_context
 from .errors import ManylightsError
 from .kernels import build, render_program_spec
