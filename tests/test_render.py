@@ -1,0 +1,93 @@
+"""End-to-end renders on PoCL: reproducibility, agreement between estimators, outputs."""
+
+from pathlib import Path
+
+import numpy as np
+
+from manylights.accumulate import Accumulator
+from manylights.analysis.stats import normal_sf, sidak_alpha, tile_z_test
+from manylights.render import Renderer, render
+from manylights.xmlscene import load_scene
+
+ROOT = Path(__file__).resolve().parents[1]
+CORNELL = ROOT / "scenes" / "cornell-36.xml"
+
+
+def small(scene, width, height):
+    """The same scene on a smaller film (same field of view)."""
+    scene.sensor.width, scene.sensor.height = width, height
+    return scene
+
+
+def test_same_seed_same_image_bit_for_bit_whatever_the_pass_size():
+    scene = small(load_scene(CORNELL), 48, 40)
+    r = Renderer(scene, "uniform")
+    a = render(scene, spp=12, seed=5, pass_size=12, renderer=r)
+    b = render(scene, spp=12, seed=5, pass_size=5, renderer=r)
+    c = render(scene, spp=12, seed=5, pass_size=1, renderer=r)
+    for x in (b, c):
+        assert np.array_equal(a.mean, x.mean) and np.array_equal(a.variance, x.variance)
+        assert np.array_equal(a.samples, x.samples)
+    d = render(scene, spp=12, seed=6, pass_size=12, renderer=r)
+    assert not np.array_equal(a.mean, d.mean)
+
+
+def image_mean_z(a, b):
+    """Z-score of the difference of two renders' whole-image means."""
+    n = a.mean.shape[0] * a.mean.shape[1]
+    va = a.variance.sum(axis=(0, 1)) / n**2
+    vb = b.variance.sum(axis=(0, 1)) / n**2
+    return (a.mean.mean(axis=(0, 1)) - b.mean.mean(axis=(0, 1))) / np.sqrt(va + vb)
+
+
+def test_uniform_agrees_with_all_on_cornell_36():
+    """Two unbiased estimators of the same image: per-tile Z-tests (Sidak-corrected) and a
+    whole-image Z-test on the difference, with variances from the variance channels."""
+    scene = small(load_scene(CORNELL), 128, 128)
+    u = render(scene, "uniform", spp=64, seed=1)
+    a = render(scene, "all", spp=8, seed=2)
+    for x in (u, a):
+        assert x.metadata["nonfinite_samples"] == 0
+    res = tile_z_test(u.mean, u.variance, a.mean, a.variance, tile=8, alpha=0.01)
+    assert res.passed, (res.failures, res.worst())
+    z = image_mean_z(u, a)
+    assert np.all(2 * normal_sf(np.abs(z)) > sidak_alpha(0.01, 3)), z
+
+
+def test_the_agreement_test_detects_a_bias():
+    """The same comparison fails when one estimator is biased by 10 % (about 7 standard
+    errors of the image mean here): the test has power."""
+    scene = small(load_scene(CORNELL), 128, 128)
+    u = render(scene, "uniform", spp=64, seed=1)
+    a = render(scene, "all", spp=8, seed=2)
+    a.mean *= 1.10
+    z = image_mean_z(u, a)
+    assert np.any(2 * normal_sf(np.abs(z)) < sidak_alpha(0.01, 3)), z
+
+
+def test_variance_channel_predicts_the_spread_across_seeds():
+    """The variance of the pixel mean, estimated inside one render, matches the variance of
+    independent renders' means (ratio within a chi-square bound at the tile level)."""
+    scene = small(load_scene(CORNELL), 32, 32)
+    r = Renderer(scene, "uniform")
+    runs = [render(scene, spp=16, seed=100 + i, renderer=r) for i in range(24)]
+    means = np.stack([x.mean for x in runs])
+    across = means.var(axis=0, ddof=1).mean()
+    within = np.stack([x.variance for x in runs]).mean()
+    # 24 runs x 3072 values: the ratio's sampling error is a few percent.
+    assert 0.85 < across / within < 1.15, across / within
+
+
+def test_accumulator_counts_and_excludes_non_finite_samples():
+    acc = Accumulator(3)
+    s = np.array([[[1, 1, 1], [np.nan, 0, 0], [2, 2, 2]],
+                  [[3, 3, 3], [1, 1, 1], [np.inf, 0, 0]]], np.float32)
+    acc.add(s)
+    assert acc.nonfinite == 2
+    assert list(acc.count) == [2, 1, 1]
+    np.testing.assert_allclose(acc.mean()[:, 0], [2, 1, 2])
+    np.testing.assert_allclose(acc.variance_of_mean()[:, 0], [1.0, 0.0, 0.0])
+    # 1e20-scale radiance: squares are float64 and neither overflow nor lose the variance.
+    big = Accumulator(1)
+    big.add(np.array([[[1e20] * 3], [[3e20] * 3]], np.float32))
+    np.testing.assert_allclose(big.variance_of_mean()[0], 1e40, rtol=1e-6)
