@@ -70,3 +70,19 @@ LightSample sample_light(global const Light *L, float3 x, float2 u)
 #endif
     return ls;
 }
+
+/* Solid-angle density with which sample_light picks the point y (hit by a ray from x along
+ * wi at distance dist) on area light L; 0 where L does not emit towards x. */
+inline float area_light_pdf(global const Light *L, float3 wi, float dist)
+{
+    float cos_l = -dot(vload3(0, L->n), wi);
+    if (!(cos_l > 0.0f))
+        return 0.0f;
+    float pdf = dist * dist / (L->area * cos_l);
+    return isfinite(pdf) ? pdf : 0.0f;
+}
+
+inline float luminance(float3 c)
+{
+    return 0.2126f * c.x + 0.7152f * c.y + 0.0722f * c.z;
+}

@@ -1,10 +1,5 @@
-/* Next-event estimation towards one given light: one sampled point, one shadow ray.
- * Returns f * Li * cos / pdf (the selection pmf is the caller's to divide by). */
-
-inline float3 spawn_offset(const ShadingPoint *sp, float eps)
-{
-    return sp->p + sp->n * eps;
-}
+/* Next-event estimation towards one given light: one sampled point, one shadow ray, and the
+ * Lambertian BSDF's side of multiple importance sampling (power heuristic, as pbrt-v4). */
 
 /* Relative ray epsilon: float32 positions carry an error that grows with their magnitude. */
 inline float ray_epsilon(float3 p)
@@ -13,25 +8,121 @@ inline float ray_epsilon(float3 p)
     return 1e-5f * (1.0f + m);
 }
 
-float3 direct_from_light(const Scene *s, const ShadingPoint *sp, int light, float2 u, uint *shadow_rays)
+inline float power_heuristic(float a, float b)
 {
-    LightSample ls = sample_light(&s->lights[light], sp->p, u);
-    if (!(ls.pdf > 0.0f))
-        return (float3)(0.0f);
-    float cos_s = dot(sp->n, ls.wi);
-    if (!(cos_s > 0.0f))
-        return (float3)(0.0f);
+    float a2 = a * a, b2 = b * b;
+    return a2 > 0.0f ? a2 / (a2 + b2) : 0.0f;
+}
+
+/* Is the segment from the shading point to a point at distance dist along wi free? */
+inline bool visible(const Scene *s, const ShadingPoint *sp, float3 wi, float dist, uint *shadow_rays)
+{
     float eps = ray_epsilon(sp->p);
     Ray shadow;
-    shadow.o = spawn_offset(sp, eps);
-    shadow.d = ls.wi;
+    shadow.o = sp->p + sp->n * eps;
+    shadow.d = wi;
     shadow.tmin = 0.0f;
     /* Stop short of the light's surface so the light itself does not occlude. */
-    shadow.tmax = ls.dist - 2.0f * eps;
+    shadow.tmax = dist - 2.0f * eps;
     if (!(shadow.tmax > 0.0f))
-        return (float3)(0.0f);
+        return false;
     *shadow_rays += 1u;
-    if (occluded(s, shadow))
+    return !occluded(s, shadow);
+}
+
+/* The unoccluded contribution f * Li * cos / pdf of one sample of `light`; sets *ls. */
+inline float3 light_sample_value(const Scene *s, const ShadingPoint *sp, int light, float2 u,
+                                 LightSample *ls)
+{
+    *ls = sample_light(&s->lights[light], sp->p, u);
+    if (!(ls->pdf > 0.0f))
         return (float3)(0.0f);
-    return sp->albedo * (M_1_PI_F * cos_s / ls.pdf) * ls.Li;
+    float cos_s = dot(sp->n, ls->wi);
+    if (!(cos_s > 0.0f))
+        return (float3)(0.0f);
+    return sp->albedo * (M_1_PI_F * cos_s / ls->pdf) * ls->Li;
+}
+
+/* One light sample of `light`, chosen with probability `pmf`, divided by it, with its MIS
+ * weight against BSDF sampling when MIS is compiled in. */
+float3 direct_from_light(const Scene *s, const ShadingPoint *sp, int light, float pmf, float2 u,
+                         uint *shadow_rays)
+{
+    LightSample ls;
+    float3 value = light_sample_value(s, sp, light, u, &ls);
+    if (!(value.x > 0.0f || value.y > 0.0f || value.z > 0.0f))
+        return (float3)(0.0f);
+    if (!visible(s, sp, ls.wi, ls.dist, shadow_rays))
+        return (float3)(0.0f);
+    float w = 1.0f;
+#ifdef MIS
+    if (!ls.delta)
+        w = power_heuristic(pmf * ls.pdf, dot(sp->n, ls.wi) * M_1_PI_F);
+#endif
+    return value * (w / pmf);
+}
+
+/* Cosine-weighted direction about sp->n; pdf = cos / pi. */
+inline float3 sample_lambert(const ShadingPoint *sp, float2 u, float *pdf)
+{
+    float r = sqrt(u.x);
+    float phi = 2.0f * M_PI_F * u.y;
+    float3 n = sp->n;
+    /* Duff et al. 2017: an orthonormal basis without a branch on the normal's direction. */
+    float sign = copysign(1.0f, n.z);
+    float a = -1.0f / (sign + n.z);
+    float b = n.x * n.y * a;
+    float3 t = (float3)(1.0f + sign * n.x * n.x * a, sign * b, -sign * n.x);
+    float3 bt = (float3)(b, sign + n.y * n.y * a, -n.y);
+    float z = sqrt(fmax(0.0f, 1.0f - u.x));
+    float3 wi = normalize(r * cos(phi) * t + r * sin(phi) * bt + z * n);
+    *pdf = fmax(dot(wi, n), 0.0f) * M_1_PI_F;
+    return wi;
+}
+
+/* MIS weight of emission found by a BSDF-sampled ray from `from` that hit `light` at
+ * distance dist: the light strategy would have produced it with pmf(light) * pdf. */
+inline float bsdf_hit_weight(const Scene *s, const ShadingPoint *from, int light, float3 wi,
+                             float dist, float bsdf_pdf)
+{
+    float p_light = nee_light_pmf(s, from, light) * area_light_pdf(&s->lights[light], wi, dist);
+    return power_heuristic(bsdf_pdf, p_light);
+}
+
+/* Next-event estimation at a vertex: SHADOW_RAYS estimates of the chosen estimator, averaged. */
+inline float3 next_event(const Scene *s, const ShadingPoint *sp, Rng *rng, uint *shadow_rays)
+{
+    float3 sum = (float3)(0.0f);
+    for (int k = 0; k < SHADOW_RAYS; ++k)
+        sum += estimate_direct(s, sp, rng, shadow_rays);
+    return sum * (1.0f / (float)SHADOW_RAYS);
+}
+
+/* The shading point at a hit; false where the one-sided material faces away from wo. */
+inline bool shading_point(const Scene *s, Ray ray, Hit h, ShadingPoint *sp)
+{
+    float3 v0 = tri_vertex(s->tri_verts, h.tri, 0);
+    float3 v1 = tri_vertex(s->tri_verts, h.tri, 1);
+    float3 v2 = tri_vertex(s->tri_verts, h.tri, 2);
+    /* From the barycentrics rather than o + t d: closer to the surface in float32. */
+    sp->p = v0 + h.b1 * (v1 - v0) + h.b2 * (v2 - v0);
+    sp->n = triangle_normal(v0, v1, v2);
+    sp->wo = -ray.d;
+    sp->material = s->tri_material[h.tri];
+    global const Material *m = &s->materials[sp->material];
+    if (m->twosided && dot(sp->n, sp->wo) < 0.0f)
+        sp->n = -sp->n;
+    sp->albedo = vload3(0, m->reflectance);
+    /* One-sided Lambertian: nothing is reflected towards the back side. */
+    return dot(sp->n, sp->wo) > 0.0f;
+}
+
+/* Emitted radiance towards -ray.d if the hit triangle is the front of an area light. */
+inline float3 hit_emission(const Scene *s, Hit h, float3 wo, int *light)
+{
+    *light = s->tri_light[h.tri];
+    if (*light != NO_LIGHT && dot(vload3(0, s->lights[*light].n), wo) > 0.0f)
+        return vload3(0, s->lights[*light].emission);
+    *light = NO_LIGHT;
+    return (float3)(0.0f);
 }

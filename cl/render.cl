@@ -5,13 +5,17 @@
 kernel void render_pass(global const float *tri_verts, global const int *tri_material,
                         global const int *tri_light, global const BVHNode *nodes,
                         global const Material *materials, global const Light *lights,
+                        global const AliasEntry *alias, global const LightTreeNode *tree,
+                        global const ulong *tree_trails, global float *cdf_scratch,
                         int num_triangles, int num_lights, global const Camera *camera,
-                        global const uint *pixels, uint num_pixels, uint seed, uint sample0,
+                        global const uint *pixels, uint item0, uint num_items,
+                        uint num_pixels, uint seed, uint sample0,
                         uint num_samples, global float *out, global uint *shadow_ray_count)
 {
-    uint i = get_global_id(0);
-    if (i >= num_pixels)
+    uint gid = get_global_id(0);
+    if (gid >= num_items)
         return;
+    uint i = item0 + gid;   /* launches may cover a pass's pixels in chunks */
     Scene s;
     s.tri_verts = tri_verts;
     s.tri_material = tri_material;
@@ -19,6 +23,11 @@ kernel void render_pass(global const float *tri_verts, global const int *tri_mat
     s.nodes = nodes;
     s.materials = materials;
     s.lights = lights;
+    s.alias = alias;
+    s.tree = tree;
+    s.tree_trails = tree_trails;
+    /* Only contribution-cdf uses it: N floats per work-item. */
+    s.cdf = cdf_scratch + (size_t)gid * (size_t)(CDF_SCRATCH ? num_lights : 0);
     s.num_triangles = num_triangles;
     s.num_lights = num_lights;
     uint pixel = pixels[i];

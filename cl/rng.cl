@@ -44,3 +44,59 @@ inline float2 rng_next2(Rng *r)
     float b = rng_next(r);
     return (float2)(a, b);
 }
+
+/* Two 24-bit uniforms as one 48-bit integer, for choices that need more than a float's
+ * precision: with 10^6 lights, floor(u * N) from 24 bits would give some lights 16 chances in
+ * 2^24 and others 17 (a 6 % bias). */
+inline ulong u48(float2 u)
+{
+    return ((ulong)(u.x * 0x1.0p24f) << 24) | (ulong)(u.y * 0x1.0p24f);
+}
+
+/* An index uniform in [0, n) and, in *rest, a fresh uniform in [0, 1) from the bits the
+ * index did not use (at least 24 for n <= 2^24). */
+inline uint uniform_index(float2 u, uint n, float *rest)
+{
+    ulong frac = u48(u) << 16;          /* a 64-bit fixed-point fraction */
+    uint i = (uint)mul_hi(frac, (ulong)n);
+    ulong low = frac * (ulong)n;        /* the fraction left over inside cell i */
+    *rest = (float)(low >> 40) * 0x1.0p-24f;
+    return i;
+}
+
+/* A 48-bit uniform spent on a sequence of weighted binary choices in fixed point (a tree
+ * descent, a reservoir over lights). Remapping a float u after each choice would leave few
+ * bits for the last choices (a float has 24): a 17-level tree would decide its last levels
+ * with ~7 bits, off by ~1 % from the pmf it reports. Here each choice is exact to 2^-31 and
+ * 1/r, with r the bits' range left (2^48 at the start). */
+typedef struct {
+    ulong x;   /* uniform in [0, r) */
+    ulong r;
+} FixedUniform;
+
+inline FixedUniform fixed_uniform(float2 u)
+{
+    FixedUniform f;
+    f.x = u48(u);
+    f.r = (ulong)1 << 48;
+    return f;
+}
+
+/* True with probability p; afterwards x is uniform over the part chosen. A choice with p > 0
+ * keeps at least one value while any are left, so it is never made impossible. */
+inline bool fixed_choose(FixedUniform *f, float p)
+{
+    if (!(p > 0.0f))
+        return false;
+    uint pq = (uint)(fmin(p, 1.0f) * 0x1.0p31f);
+    ulong t = f->r < ((ulong)1 << 32) ? (f->r * pq) >> 31 : ((f->r >> 16) * pq) >> 15;
+    if (t == 0 && f->r > 1)
+        t = 1;
+    if (f->x < t) {
+        f->r = t;
+        return true;
+    }
+    f->x -= t;
+    f->r -= t;
+    return false;
+}

@@ -43,6 +43,28 @@ typedef struct {
     int height;
 } Camera;
 
+/* Walker/Vose alias table for power-proportional choice, built in float64 on the host. */
+typedef struct {
+    float prob;    /* probability of keeping this cell rather than taking its alias */
+    int alias;
+    float pmf;     /* the light's own selection probability, for pmf(light) in O(1) */
+    int pad;
+} AliasEntry;
+
+/* A node of the light BVH (Conty Estevez & Kulla 2018, as pbrt-v4's BVHLightSampler). */
+typedef struct {
+    float bmin[3];
+    float phi;          /* emitted power (luminance) of the lights below */
+    float bmax[3];
+    float cos_theta_o;  /* normal cone: every light's normal is within theta_o of w */
+    float w[3];
+    float cos_theta_e;  /* emission spread beyond the normal (pi/2 for diffuse area lights) */
+    int child;          /* interior: first child (the second is child + 1); leaf: light index */
+    int is_leaf;
+    int pad0;
+    int pad1;
+} LightTreeNode;
+
 /* "No light": the explicit sentinel a light sampler returns with pmf 0. */
 #define NO_LIGHT (-1)
 
@@ -59,6 +81,10 @@ typedef struct {
     global const BVHNode *nodes;
     global const Material *materials;
     global const Light *lights;
+    global const AliasEntry *alias;         /* power, ris (power source) */
+    global const LightTreeNode *tree;       /* tree, ris (tree source) */
+    global const ulong *tree_trails;        /* per light: the branches from the root to it */
+    global float *cdf;                      /* contribution-cdf: this work-item's N floats */
     int num_triangles;
     int num_lights;
 } Scene;

@@ -127,6 +127,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     d = sub.add_parser("devices", help="list OpenCL devices (* marks the default)")
     d.set_defaults(func=cmd_devices)
+
+    from .analysis.commands import add_commands
+    add_commands(sub)
     return ap
 
 

@@ -2,7 +2,8 @@
 
 `selects_one`: the estimator is a light sampler (sample -> (light, pmf), pmf(light)) whose
 one shadow ray is sent by cl/estimators/select_one.cl; otherwise its file defines
-estimate_direct itself.
+estimate_direct itself. `structures`: the light structures built on the host for it
+(only those are built). `mis`: it has a pmf that MIS with BSDF sampling can use.
 """
 
 from __future__ import annotations
@@ -15,9 +16,13 @@ from .errors import ManylightsError
 @dataclass(frozen=True)
 class Estimator:
     name: str
-    source: str             # path under cl/
+    source: str                       # path under cl/
     selects_one: bool
     summary: str
+    structures: tuple[str, ...] = ()  # "alias", "tree"
+    mis: bool = True
+    cost: str = "O(1)"
+    includes: tuple[str, ...] = ()    # cl/ files the estimator's file needs before it
 
 
 REGISTRY: dict[str, Estimator] = {}
@@ -29,9 +34,19 @@ def register(e: Estimator) -> Estimator:
 
 
 register(Estimator("all", "estimators/all.cl", False,
-                   "one shadow ray to every light (N rays per sample)"))
-register(Estimator("uniform", "estimators/uniform.cl", True,
-                   "one light chosen with pmf 1/N"))
+                   "one shadow ray to every light (N rays per sample)", cost="O(N) rays"))
+register(Estimator("uniform", "estimators/uniform.cl", True, "one light chosen with pmf 1/N"))
+register(Estimator("power", "estimators/power.cl", True,
+                   "pmf proportional to emitted power (alias table)", ("alias",)))
+register(Estimator("contribution", "estimators/contribution.cl", True,
+                   "pmf proportional to unoccluded contribution (streaming reservoir)",
+                   cost="O(N)", includes=("light_weight.cl",)))
+register(Estimator("contribution-cdf", "estimators/contribution_cdf.cl", True,
+                   "as contribution, by an explicit per-point CDF and binary search",
+                   cost="O(N)", includes=("light_weight.cl",)))
+register(Estimator("ris", "estimators/ris.cl", False,
+                   "resampled importance sampling of M candidates from power or tree",
+                   mis=False, cost="O(M)"))
 
 
 def get(name: str) -> Estimator:

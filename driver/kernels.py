@@ -15,14 +15,16 @@ from importlib import resources
 
 from . import estimators as est
 from .errors import ManylightsError
+from .options import RenderOptions
 from .scene import LIGHT_PARALLELOGRAM, LIGHT_POINT, LIGHT_TRIANGLE, Scene
 
 LIGHT_DEFINES = {LIGHT_PARALLELOGRAM: "HAVE_LIGHT_PARALLELOGRAM",
                  LIGHT_TRIANGLE: "HAVE_LIGHT_TRIANGLE",
                  LIGHT_POINT: "HAVE_LIGHT_POINT"}
 
-# Files every render program uses, in dependency order, around the estimator's own file.
-COMMON_HEAD = ["types.cl", "rng.cl", "geometry.cl", "bvh.cl", "camera.cl", "lights.cl", "nee.cl"]
+# Files every render program uses, in dependency order, before the estimator's own files.
+COMMON_HEAD = ["types.cl", "rng.cl", "geometry.cl", "bvh.cl", "camera.cl", "lights.cl",
+               "estimator.cl", "nee.cl"]
 
 
 def cl_source(name: str) -> str:
@@ -41,6 +43,8 @@ def assemble(files: list[str]) -> str:
 class ProgramSpec:
     files: tuple[str, ...]
     defines: tuple[str, ...]
+    structures: tuple[str, ...]   # host light structures the program reads
+    notes: tuple[str, ...] = ()   # options that were adjusted, for the run record
 
     @property
     def options(self) -> list[str]:
@@ -54,22 +58,57 @@ class ProgramSpec:
         h.update("\0".join(self.defines).encode())
         return h.hexdigest()[:16]
 
+    def has(self, define: str) -> bool:
+        return any(d == define or d.startswith(define + "=") for d in self.defines)
 
-def render_program_spec(scene: Scene, estimator: str) -> ProgramSpec:
-    e = est.get(estimator)
-    files = list(COMMON_HEAD) + [e.source]
+
+def resolve_integrator(scene: Scene, options: RenderOptions) -> tuple[str, int]:
+    integrator = options.integrator or scene.integrator
+    if integrator == "direct":
+        return integrator, 2
+    depth = options.max_depth if options.max_depth is not None else scene.max_depth
+    return integrator, depth
+
+
+def render_program_spec(scene: Scene, options: RenderOptions | str) -> ProgramSpec:
+    if isinstance(options, str):
+        options = RenderOptions(estimator=options)
+    options.validate()
+    e = est.get(options.estimator)
+    notes = []
+    files = list(COMMON_HEAD)
+    structures = list(e.structures)
+    defines = sorted(LIGHT_DEFINES[t] for t in scene.lights.present_types())
+    defines.append(est.define_name(e.name))
+    if e.name == "ris":
+        source = est.get(options.ris_source)
+        files += list(source.includes) + [source.source]
+        structures += source.structures
+        defines += ["ESTIMATOR_SELECTS_ONE", f"RIS_CANDIDATES={options.candidates}",
+                    "RIS_SOURCE_" + options.ris_source.upper()]
+    if e.selects_one:
+        defines.append("ESTIMATOR_SELECTS_ONE")
+    files += list(e.includes) + [e.source]
     if e.selects_one:
         files.append("estimators/select_one.cl")
-    integrator = scene.integrator
-    if integrator != "direct":
-        raise ManylightsError(f"integrator '{integrator}' is not implemented yet (use 'direct')")
+    integrator, max_depth = resolve_integrator(scene, options)
     files += [f"integrators/{integrator}.cl", "render.cl"]
-    defines = sorted(LIGHT_DEFINES[t] for t in scene.lights.present_types())
-    defines.append(est.define_name(estimator))
     defines.append("INTEGRATOR_" + integrator.upper())
+    if integrator == "path":
+        defines += [f"MAX_DEPTH={max_depth}", f"RR_DEPTH={options.rr_depth}"]
+    has_area = bool(scene.lights.present_types() & {LIGHT_PARALLELOGRAM, LIGHT_TRIANGLE})
+    if options.mis and not e.mis:
+        notes.append(f"mis off: {e.name} has no tractable pmf to weight BSDF samples with")
+    if options.mis and e.mis and has_area:
+        defines.append("MIS")
+    if options.shadow_rays != 1:
+        defines.append(f"SHADOW_RAYS={options.shadow_rays}")
+    if e.name == "contribution-cdf":
+        defines.append("CDF_SCRATCH=1")
     if scene.hide_emitters:
         defines.append("HIDE_EMITTERS")
-    return ProgramSpec(tuple(files), tuple(defines))
+    return ProgramSpec(tuple(files), tuple(defines), tuple(dict.fromkeys(structures)),
+                       tuple(notes))
 
 
 _PROGRAMS = {}

@@ -15,11 +15,13 @@ import numpy as np
 from . import __version__
 from . import estimators as est
 from .accumulate import Accumulator
-from .buffers import camera_record, light_records, material_records
+from .alias import build_alias_table
+from .buffers import camera_record, light_power, light_records, material_records
 from .bvh import BVH_NODE_DTYPE, build_bvh
 from .device import get_context
 from .errors import ManylightsError
 from .kernels import build, render_program_spec
+from .options import RenderOptions
 from .progress import Progress
 from .scene import Scene
 
@@ -36,15 +38,35 @@ class PassResult:
     kernel_seconds: float
 
 
-class Renderer:
-    """A scene on a device, ready to render passes with one estimator."""
+# Scratch memory one pass may use for contribution-cdf's per-work-item CDFs.
+CDF_SCRATCH_BYTES = 256 << 20
 
-    def __init__(self, scene: Scene, estimator: str = "uniform", device: str | None = None):
+
+def light_structures(scene: Scene, names) -> dict[str, np.ndarray]:
+    """The host-built light structures the program reads (float64 builds, float32 records)."""
+    out = {}
+    if "alias" in names:
+        out["alias"] = build_alias_table(light_power(scene.lights))
+    if "tree" in names:
+        from .lighttree import build_light_tree
+        tree = build_light_tree(scene.lights)
+        out["tree"], out["tree_trails"] = tree.nodes, tree.trails
+    return out
+
+
+class Renderer:
+    """A scene on a device, ready to render passes with one set of RenderOptions."""
+
+    def __init__(self, scene: Scene, options: RenderOptions | str = "uniform",
+                 device: str | None = None):
         import pyopencl as cl
+        if isinstance(options, str):
+            options = RenderOptions(estimator=options)
+        self.options = options.validate()
         self.scene = scene
-        self.estimator = est.get(estimator)
+        self.estimator = est.get(options.estimator)
         self.ctx, self.queue, self.device_info = get_context(device)
-        self.spec = render_program_spec(scene, estimator)
+        self.spec = render_program_spec(scene, options)
 
         t0 = time.perf_counter()
         self.bvh = build_bvh(scene.triangles)
@@ -55,6 +77,10 @@ class Renderer:
         tri_light = np.ascontiguousarray(scene.tri_light[order], np.int32)
         nodes = np.ascontiguousarray(self.bvh.nodes, BVH_NODE_DTYPE)
 
+        t0 = time.perf_counter()
+        structures = light_structures(scene, self.spec.structures)
+        self.light_structure_seconds = time.perf_counter() - t0
+
         mf = cl.mem_flags
         ro = mf.READ_ONLY | mf.COPY_HOST_PTR
 
@@ -64,17 +90,30 @@ class Renderer:
                 a = np.zeros(1, a.dtype)
             return cl.Buffer(self.ctx, ro, hostbuf=a)
 
+        dummy = np.zeros(1, np.int32)
         self.buffers = {
             "tri_verts": buf(tri_verts), "tri_material": buf(tri_material),
             "tri_light": buf(tri_light), "nodes": buf(nodes),
             "materials": buf(material_records(scene)), "lights": buf(light_records(scene.lights)),
             "camera": buf(camera_record(scene.sensor)),
         }
+        for name in ("alias", "tree", "tree_trails"):
+            self.buffers[name] = buf(structures.get(name, dummy))
         self.width = scene.sensor.width
         self.height = scene.sensor.height
         self.num_pixels = self.width * self.height
         self.all_pixels = np.arange(self.num_pixels, dtype=np.uint32)
         self._pixel_buffers = {}
+        # Work-items per launch: all of a pass's pixels, unless each needs scratch memory.
+        n_lights = max(len(scene.lights), 1)
+        if self.spec.has("CDF_SCRATCH"):
+            per_item = 4 * n_lights
+            self.max_items = max(LOCAL_SIZE, (CDF_SCRATCH_BYTES // per_item) // LOCAL_SIZE * LOCAL_SIZE)
+            self.buffers["cdf_scratch"] = cl.Buffer(self.ctx, mf.READ_WRITE,
+                                                    self.max_items * per_item)
+        else:
+            self.max_items = 1 << 30
+            self.buffers["cdf_scratch"] = buf(np.zeros(1, np.float32))
 
         t0 = time.perf_counter()
         self.program = build(self.ctx, self.spec)
@@ -83,8 +122,13 @@ class Renderer:
 
     @property
     def shadow_rays_per_sample(self) -> int:
-        """Upper bound on shadow rays per camera sample, for sizing passes."""
-        return max(len(self.scene.lights), 1) if not self.estimator.selects_one else 1
+        """Roughly the shadow rays per camera sample, for sizing passes."""
+        n = max(len(self.scene.lights), 1)
+        per_vertex = self.options.shadow_rays * (n if self.estimator.name == "all" else 1)
+        cost = {"contribution": n // 8, "contribution-cdf": n // 8,
+                "ris": self.options.candidates // 4}.get(self.estimator.name, 0)
+        depth = 1 if "INTEGRATOR_DIRECT" in self.spec.defines else 3
+        return max(1, (per_vertex + cost) * depth)
 
     def default_pass_size(self, num_pixels: int | None = None) -> int:
         n = num_pixels or self.num_pixels
@@ -103,6 +147,7 @@ class Renderer:
 
     def run_pass(self, seed: int, sample0: int, count: int,
                  pixels: np.ndarray | None = None) -> PassResult:
+        """Samples sample0 .. sample0 + count - 1 of each pixel in `pixels` (default: all)."""
         import pyopencl as cl
         if count < 1:
             raise ValueError("a pass needs at least one sample")
@@ -114,17 +159,22 @@ class Renderer:
         out_buf = cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY, out.nbytes)
         rays_buf = cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY, rays.nbytes)
         b = self.buffers
-        self.kernel.set_args(
-            b["tri_verts"], b["tri_material"], b["tri_light"], b["nodes"], b["materials"],
-            b["lights"], np.int32(self.scene.num_triangles), np.int32(len(self.scene.lights)),
-            b["camera"], pix_buf, np.uint32(n), np.uint32(seed), np.uint32(sample0),
-            np.uint32(count), out_buf, rays_buf)
-        global_size = ((n + LOCAL_SIZE - 1) // LOCAL_SIZE) * LOCAL_SIZE
-        ev = cl.enqueue_nd_range_kernel(self.queue, self.kernel, (global_size,), (LOCAL_SIZE,))
-        cl.enqueue_copy(self.queue, out, out_buf, wait_for=[ev])
-        cl.enqueue_copy(self.queue, rays, rays_buf, wait_for=[ev])
+        events = []
+        for item0 in range(0, n, self.max_items):
+            items = min(self.max_items, n - item0)
+            self.kernel.set_args(
+                b["tri_verts"], b["tri_material"], b["tri_light"], b["nodes"], b["materials"],
+                b["lights"], b["alias"], b["tree"], b["tree_trails"], b["cdf_scratch"],
+                np.int32(self.scene.num_triangles), np.int32(len(self.scene.lights)),
+                b["camera"], pix_buf, np.uint32(item0), np.uint32(items), np.uint32(n),
+                np.uint32(seed), np.uint32(sample0), np.uint32(count), out_buf, rays_buf)
+            global_size = ((items + LOCAL_SIZE - 1) // LOCAL_SIZE) * LOCAL_SIZE
+            events.append(cl.enqueue_nd_range_kernel(self.queue, self.kernel, (global_size,),
+                                                     (LOCAL_SIZE,)))
+        cl.enqueue_copy(self.queue, out, out_buf, wait_for=events)
+        cl.enqueue_copy(self.queue, rays, rays_buf, wait_for=events)
         self.queue.finish()
-        kernel_seconds = (ev.profile.end - ev.profile.start) * 1e-9
+        kernel_seconds = sum((ev.profile.end - ev.profile.start) * 1e-9 for ev in events)
         return PassResult(out, int(rays.sum(dtype=np.int64)), kernel_seconds)
 
 
@@ -140,7 +190,8 @@ class RenderResult:
         return bool(self.metadata.get("partial", False))
 
 
-def render(scene: Scene, estimator: str = "uniform", spp: int | None = None, seed: int = 0,
+def render(scene: Scene, options: RenderOptions | str = "uniform", spp: int | None = None,
+           seed: int = 0,
            pass_size: int | None = None, device: str | None = None,
            renderer: Renderer | None = None, progress: bool = False,
            should_stop=None) -> RenderResult:
@@ -152,7 +203,7 @@ def render(scene: Scene, estimator: str = "uniform", spp: int | None = None, see
     spp = scene.sensor.spp if spp is None else int(spp)
     if spp < 1:
         raise ManylightsError(f"spp must be at least 1 (got {spp})")
-    r = renderer or Renderer(scene, estimator, device)
+    r = renderer or Renderer(scene, options, device)
     k = pass_size or r.default_pass_size()
     acc = Accumulator(r.num_pixels)
     bar = Progress(spp, enabled=progress)
@@ -179,7 +230,10 @@ def render(scene: Scene, estimator: str = "uniform", spp: int | None = None, see
     meta = {
         "scene": scene.path or "<memory>",
         "estimator": r.estimator.name,
-        "integrator": scene.integrator,
+        "integrator": next(d[11:].lower() for d in r.spec.defines if d.startswith("INTEGRATOR_")),
+        "mis": r.spec.has("MIS"),
+        "options": r.options.as_dict(),
+        "notes": list(r.spec.notes),
         "spp": done,
         "spp_requested": spp,
         "seed": seed,

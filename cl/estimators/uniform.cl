@@ -1,6 +1,6 @@
 /* uniform: every light with pmf 1/N (the seed's direct_illumination_1L). */
 
-LightChoice light_sampler_sample(const Scene *s, const ShadingPoint *sp, float u)
+LightChoice light_sampler_sample(const Scene *s, const ShadingPoint *sp, float2 u)
 {
     LightChoice c;
     int n = s->num_lights;
@@ -9,7 +9,8 @@ LightChoice light_sampler_sample(const Scene *s, const ShadingPoint *sp, float u
         c.pmf = 0.0f;
         return c;
     }
-    c.light = min((int)(u * (float)n), n - 1);
+    float unused;
+    c.light = (int)uniform_index(u, (uint)n, &unused);
     c.pmf = 1.0f / (float)n;
     return c;
 }
