@@ -44,6 +44,9 @@ register(Estimator("contribution", "estimators/contribution.cl", True,
 register(Estimator("contribution-cdf", "estimators/contribution_cdf.cl", True,
                    "as contribution, by an explicit per-point CDF and binary search",
                    cost="O(N)", includes=("light_weight.cl",)))
+register(Estimator("tree", "estimators/tree.cl", True,
+                   "pmf from importance bounds down a light BVH (one 48-bit uniform)",
+                   ("tree",), cost="O(log N)"))
 register(Estimator("ris", "estimators/ris.cl", False,
                    "resampled importance sampling of M candidates from power or tree",
                    mis=False, cost="O(M)"))
