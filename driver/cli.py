@@ -62,9 +62,10 @@ def cmd_render(args) -> int:
     for p in (out, png, js):
         if not (p.parent if str(p.parent) else Path(".")).is_dir():
             raise ManylightsError(f"{p}: output folder '{p.parent}' does not exist")
+    options = render_options(args)
     stop = StopFlag()
     stop.install()
-    result = render(scene, args.estimator, spp=args.spp, seed=args.seed,
+    result = render(scene, options, spp=args.spp, seed=args.seed,
                     pass_size=args.pass_size, device=args.device,
                     progress=not args.quiet, should_stop=stop)
     meta = result.metadata
@@ -93,6 +94,29 @@ def cmd_devices(args) -> int:
     return 0
 
 
+def add_render_options(p) -> None:
+    """The flags of RenderOptions, shared by every command that renders."""
+    p.add_argument("--integrator", choices=("direct", "path"), default=None,
+                   help="integrator (default: the scene's)")
+    p.add_argument("--max-depth", type=int, default=None,
+                   help="path: longest path in segments, -1 unbounded (Mitsuba's convention)")
+    p.add_argument("--mis", choices=("on", "off"), default="on",
+                   help="weight light and BSDF samples by MIS (default: on)")
+    p.add_argument("--shadow-rays", type=int, default=1,
+                   help="next-event estimates per vertex (default: 1)")
+    p.add_argument("--candidates", type=int, default=8, help="ris: candidates (default: 8)")
+    p.add_argument("--ris-source", choices=("power", "tree"), default="power",
+                   help="ris: where candidates come from (default: power)")
+
+
+def render_options(args):
+    from .options import RenderOptions
+    return RenderOptions(estimator=args.estimator, integrator=args.integrator,
+                         max_depth=args.max_depth, mis=args.mis == "on",
+                         shadow_rays=args.shadow_rays, candidates=args.candidates,
+                         ris_source=args.ris_source).validate()
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse, with usage errors on one line like every other error."""
 
@@ -111,6 +135,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("scene", help="scene file (Mitsuba 3 XML subset)")
     r.add_argument("--estimator", default="uniform", choices=sorted(REGISTRY),
                    help="direct-light estimator (default: uniform)")
+    add_render_options(r)
     r.add_argument("--spp", type=int, default=None, help="samples per pixel (default: the scene's)")
     r.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
     r.add_argument("-o", "--output", help="output EXR (default: SCENE_NAME.exr here)")
