@@ -16,11 +16,6 @@ LightChoice light_sampler_sample(const Scene *s, const ShadingPoint *sp, float2 
 float light_sampler_pmf(const Scene *s, const ShadingPoint *sp, int light);
 #endif
 
-#ifdef MIS
-#define MIS_ENABLED 1
-#else
-#define MIS_ENABLED 0
-#endif
 #ifndef SHADOW_RAYS
 #define SHADOW_RAYS 1
 #endif

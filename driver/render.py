@@ -54,51 +54,78 @@ def light_structures(scene: Scene, names) -> dict[str, np.ndarray]:
     return out
 
 
+def _upload(ctx, a: np.ndarray):
+    import pyopencl as cl
+    a = np.ascontiguousarray(a)
+    if a.nbytes == 0:  # OpenCL refuses zero-size buffers
+        a = np.zeros(1, a.dtype)
+    return cl.Buffer(ctx, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR, hostbuf=a)
+
+
+class DeviceScene:
+    """A scene's buffers on one device: geometry in BVH order, materials, lights, camera, and
+    the light structures estimators need, each built on first use. Shared by the renderers
+    of the regions of one image, so the BVH is built once per scene."""
+
+    def __init__(self, scene: Scene, device: str | None = None):
+        self.scene = scene
+        self.ctx, self.queue, self.device_info = get_context(device)
+        t0 = time.perf_counter()
+        self.bvh = build_bvh(scene.triangles)
+        self.bvh_seconds = time.perf_counter() - t0
+        order = self.bvh.order
+        ctx = self.ctx
+        self.buffers = {
+            "tri_verts": _upload(ctx, np.asarray(scene.triangles[order], np.float32).reshape(-1)),
+            "tri_material": _upload(ctx, np.asarray(scene.tri_material[order], np.int32)),
+            "tri_light": _upload(ctx, np.asarray(scene.tri_light[order], np.int32)),
+            "nodes": _upload(ctx, np.asarray(self.bvh.nodes, BVH_NODE_DTYPE)),
+            "materials": _upload(ctx, material_records(scene)),
+            "lights": _upload(ctx, light_records(scene.lights)),
+            "camera": _upload(ctx, camera_record(scene.sensor)),
+        }
+        self._dummy = _upload(ctx, np.zeros(1, np.int32))
+        self.structure_seconds = {}
+
+    def structure(self, name: str):
+        """The buffer of light structure `name` ('alias', 'tree', 'tree_trails'), built on
+        first use; a placeholder when no estimator of this scene needs it."""
+        if name not in self.buffers:
+            return self._dummy
+        return self.buffers[name]
+
+    def ensure_structures(self, names) -> None:
+        missing = [n for n in names if n not in self.buffers]
+        if not missing:
+            return
+        t0 = time.perf_counter()
+        for k, a in light_structures(self.scene, missing).items():
+            self.buffers[k] = _upload(self.ctx, a)
+        for n in missing:
+            self.structure_seconds[n] = time.perf_counter() - t0
+
+
 class Renderer:
     """A scene on a device, ready to render passes with one set of RenderOptions."""
 
     def __init__(self, scene: Scene, options: RenderOptions | str = "uniform",
-                 device: str | None = None):
+                 device: str | None = None, device_scene: DeviceScene | None = None):
         import pyopencl as cl
         if isinstance(options, str):
             options = RenderOptions(estimator=options)
         self.options = options.validate()
         self.scene = scene
         self.estimator = est.get(options.estimator)
-        self.ctx, self.queue, self.device_info = get_context(device)
         self.spec = render_program_spec(scene, options)
-
-        t0 = time.perf_counter()
-        self.bvh = build_bvh(scene.triangles)
-        self.bvh_seconds = time.perf_counter() - t0
-        order = self.bvh.order
-        tri_verts = np.ascontiguousarray(scene.triangles[order], np.float32).reshape(-1)
-        tri_material = np.ascontiguousarray(scene.tri_material[order], np.int32)
-        tri_light = np.ascontiguousarray(scene.tri_light[order], np.int32)
-        nodes = np.ascontiguousarray(self.bvh.nodes, BVH_NODE_DTYPE)
-
-        t0 = time.perf_counter()
-        structures = light_structures(scene, self.spec.structures)
-        self.light_structure_seconds = time.perf_counter() - t0
-
-        mf = cl.mem_flags
-        ro = mf.READ_ONLY | mf.COPY_HOST_PTR
-
-        def buf(a):
-            a = np.ascontiguousarray(a)
-            if a.nbytes == 0:  # OpenCL refuses zero-size buffers
-                a = np.zeros(1, a.dtype)
-            return cl.Buffer(self.ctx, ro, hostbuf=a)
-
-        dummy = np.zeros(1, np.int32)
-        self.buffers = {
-            "tri_verts": buf(tri_verts), "tri_material": buf(tri_material),
-            "tri_light": buf(tri_light), "nodes": buf(nodes),
-            "materials": buf(material_records(scene)), "lights": buf(light_records(scene.lights)),
-            "camera": buf(camera_record(scene.sensor)),
-        }
+        if device_scene is None or device_scene.scene is not scene:
+            device_scene = DeviceScene(scene, device)
+        self.device_scene = ds = device_scene
+        self.ctx, self.queue, self.device_info = ds.ctx, ds.queue, ds.device_info
+        self.bvh, self.bvh_seconds = ds.bvh, ds.bvh_seconds
+        ds.ensure_structures(self.spec.structures)
+        self.buffers = dict(ds.buffers)
         for name in ("alias", "tree", "tree_trails"):
-            self.buffers[name] = buf(structures.get(name, dummy))
+            self.buffers[name] = ds.structure(name)
         self.width = scene.sensor.width
         self.height = scene.sensor.height
         self.num_pixels = self.width * self.height
@@ -109,11 +136,11 @@ class Renderer:
         if self.spec.has("CDF_SCRATCH"):
             per_item = 4 * n_lights
             self.max_items = max(LOCAL_SIZE, (CDF_SCRATCH_BYTES // per_item) // LOCAL_SIZE * LOCAL_SIZE)
-            self.buffers["cdf_scratch"] = cl.Buffer(self.ctx, mf.READ_WRITE,
+            self.buffers["cdf_scratch"] = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE,
                                                     self.max_items * per_item)
         else:
             self.max_items = 1 << 30
-            self.buffers["cdf_scratch"] = buf(np.zeros(1, np.float32))
+            self.buffers["cdf_scratch"] = ds.structure("none")
 
         t0 = time.perf_counter()
         self.program = build(self.ctx, self.spec)

@@ -34,8 +34,10 @@ float3 radiance(const Scene *s, Ray ray, Rng *rng, uint *shadow_rays)
         if (!shading_point(s, ray, h, &sp))
             break;
         L += beta * next_event(s, &sp, rng, shadow_rays);
-        if (MAX_DEPTH >= 0 && depth + 1 >= MAX_DEPTH && !MIS_ENABLED)
+#ifndef MIS
+        if (MAX_DEPTH >= 0 && depth + 1 >= MAX_DEPTH)
             break;  /* the next vertex could only add emission, which MIS-off ignores */
+#endif
         float pdf;
         float3 wi = sample_lambert(&sp, rng_next2(rng), &pdf);
         if (!(pdf > 0.0f))
