@@ -64,8 +64,10 @@ inline uint uniform_index(float2 u, uint n, float *rest)
     return i;
 }
 
-/* A 48-bit uniform spent on a sequence of weighted binary choices in fixed point (a tree
- * descent, a reservoir over lights). Remapping a float u after each choice would leave few
+/* A 48-bit uniform spent on a sequence of weighted binary choices in fixed point: a descent
+ * whose choices' probabilities multiply to the pmf of what it returns (a tree), so it spends
+ * log2(1 / pmf) bits. (Not for a reservoir: there the probabilities of every decision along
+ * the history multiply, and the bits run out.) Remapping a float u after each choice would leave few
  * bits for the last choices (a float has 24): a 17-level tree would decide its last levels
  * with ~7 bits, off by ~1 % from the pmf it reports. Here each choice is exact to 2^-31 and
  * 1/r, with r the bits' range left (2^48 at the start). */

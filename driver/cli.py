@@ -63,21 +63,48 @@ def cmd_render(args) -> int:
         if not (p.parent if str(p.parent) else Path(".")).is_dir():
             raise ManylightsError(f"{p}: output folder '{p.parent}' does not exist")
     options = render_options(args)
+    if args.regions and args.adaptive is not None:
+        raise ManylightsError("give --regions or --adaptive, not both")
+    if args.png_overlay and not (args.regions or args.adaptive is not None):
+        raise ManylightsError("--png-overlay draws region borders: it needs --regions or --adaptive")
+    plan = None
+    if args.regions:
+        from .regions import load_plan
+        plan = load_plan(args.regions)
     stop = StopFlag()
     stop.install()
-    result = render(scene, options, spp=args.spp, seed=args.seed,
-                    pass_size=args.pass_size, device=args.device,
-                    progress=not args.quiet, should_stop=stop)
+    common = dict(seed=args.seed, device=args.device, progress=not args.quiet, should_stop=stop,
+                  pass_size=args.pass_size)
+    if plan is not None:
+        from .selective import render_selective
+        result = render_selective(scene, plan, spp=args.spp, options=options, **common)
+    elif args.adaptive is not None:
+        from .selective import render_adaptive
+        result = render_adaptive(scene, args.adaptive, options, pilot_spp=args.pilot_spp,
+                                 max_spp=args.spp, **common)
+    else:
+        result = render(scene, options, spp=args.spp, **common)
     meta = result.metadata
-    write_exr(out, result)
+    region = getattr(result, "region", None)
+    if region is not None:
+        from .selective import region_attributes
+        write_exr(out, result, {"region": region}, region_attributes(result))
+    else:
+        write_exr(out, result)
     if not args.no_png:
-        write_png(png, result.mean, args.exposure, {f"manylights:{k}": meta[k] for k in
-                                                    ("scene", "estimator", "spp", "seed")})
+        rgb = result.mean
+        if args.png_overlay:
+            from .regions import overlay_borders
+            rgb = overlay_borders(rgb, region, args.exposure)
+        write_png(png, rgb, args.exposure, {f"manylights:{k}": meta[k] for k in
+                                            ("scene", "estimator", "spp", "seed")})
     record = dict(meta, output=str(out), png=None if args.no_png else str(png))
     write_json(js, record)
     if not args.quiet:
         state = "PARTIAL " if result.partial else ""
-        print(f"{state}{out}: {meta['spp']} spp, {meta['estimator']}, "
+        spp = (f"{len(meta['regions'])} regions, {meta['mean_spp']:.1f} spp mean "
+               f"({meta['spp']} max)" if region is not None else f"{meta['spp']} spp")
+        print(f"{state}{out}: {spp}, {meta['estimator']}, "
               f"{meta['seconds']:.2f} s ({meta['kernel_seconds']:.2f} s kernel), "
               f"{meta['samples_per_second'] / 1e6:.2f} M samples/s, "
               f"{meta['shadow_rays_per_second'] / 1e6:.2f} M shadow rays/s, "
@@ -147,12 +174,24 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--pass-size", type=int, default=None, help="samples per pixel per pass")
     r.add_argument("-D", "--define", action="append", metavar="NAME=VALUE",
                    help="set a scene parameter ($NAME), as Mitsuba's -D")
+    r.add_argument("--regions", metavar="PLAN.toml",
+                   help="selective rendering: a plan of regions, each with its own estimator, "
+                        "options and spp (these flags are their defaults)")
+    r.add_argument("--adaptive", type=float, metavar="TARGET",
+                   help="adaptive sampling: after a pilot, more samples (up to --spp) only where "
+                        "the estimated relative error is above TARGET")
+    r.add_argument("--pilot-spp", type=int, default=8,
+                   help="--adaptive: samples per pixel of the pilot (default: 8)")
+    r.add_argument("--png-overlay", action="store_true",
+                   help="draw region borders on the PNG preview")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar or summary")
     r.set_defaults(func=cmd_render)
 
     d = sub.add_parser("devices", help="list OpenCL devices (* marks the default)")
     d.set_defaults(func=cmd_devices)
 
+    from .generate import add_command as add_generate
+    add_generate(sub)
     from .analysis.commands import add_commands
     add_commands(sub)
     return ap

@@ -81,13 +81,19 @@ def exr_metadata(meta: dict) -> dict:
     return {f"manylights:{k}": meta[k] for k in EXR_FIELDS if k in meta}
 
 
-def write_exr(path, result) -> None:
+def write_exr(path, result, channels: dict | None = None, metadata: dict | None = None) -> None:
+    """`channels`: extra (H, W) channels by name (e.g. `region`), after the standard ones;
+    `metadata`: extra attributes by their full name, added to those of the run record."""
     import OpenImageIO as oiio
-    pixels = np.concatenate([result.mean, result.variance, result.samples[..., None]], axis=2)
-    pixels = pixels.astype(np.float32)
+    extra = dict(channels or {})
+    planes = [result.mean, result.variance, result.samples[..., None]]
+    planes += [np.asarray(c, np.float64)[..., None] for c in extra.values()]
+    pixels = np.concatenate(planes, axis=2).astype(np.float32)
     if not np.isfinite(pixels).all():
         raise AssertionError("non-finite value reached the EXR writer (a bug in manylights)")
-    _write_image(str(path), pixels, EXR_CHANNELS, exr_metadata(result.metadata), oiio.FLOAT)
+    attributes = exr_metadata(result.metadata)
+    attributes.update(metadata or {})
+    _write_image(str(path), pixels, EXR_CHANNELS + tuple(extra), attributes, oiio.FLOAT)
 
 
 def to_srgb8(rgb: np.ndarray, exposure: float = 0.0) -> np.ndarray:

@@ -1,0 +1,197 @@
+/* tree: a light sampler that descends the light BVH built on the host (manylights/lighttree.py;
+ * Conty Estevez & Kulla 2018, with pbrt-v4's LightBounds::Importance). At each interior node
+ * the two children's importances at the shading point, bounds on what their lights can
+ * contribute, give the probabilities of going to either; the pmf of a light is the product
+ * along its path, which light_sampler_pmf retraces from the light's trail (one bit per level,
+ * s->tree_trails) with the same arithmetic, so sample and pmf agree bit for bit. O(depth).
+ *
+ * NO_LIGHT (pmf 0) is returned when the root's importance is 0: no light can contribute.
+ * Below the root the bounds are not monotone (a child's bounding sphere is not inside its
+ * parent's), so a node of positive importance can have two children of importance 0: no
+ * light below it can contribute. pbrt-v4 gives up there (no light, and a pmf that sums to
+ * less than 1); here the descent goes on by the children's powers instead, so it always ends
+ * at a light and the pmf sums to 1 over the lights whenever the root's importance is positive.
+ * The lights that can contribute get exactly the same probabilities either way; the rest of
+ * the mass lands on lights that cannot (their estimate is 0 before any shadow ray is sent).
+ *
+ * The one 48-bit uniform of the descent (rng.cl's FixedUniform) is spent choice by choice.
+ * Each choice is made on the child of the smaller probability q (so the other's, 1 - q,
+ * carries no cancellation), and q is first quantised to the grid fixed_choose realises,
+ * k / 2^31 with k >= 1 when that child's weight is positive: the probability reported is
+ * then the one realised (to 1/r, r the bits left), and a child that can contribute is never
+ * made impossible by rounding. */
+
+#define TREE_MAX_DEPTH 64
+
+/* The importance arithmetic is compiled without contraction into fused multiply-adds
+ * (FP_CONTRACT OFF in each function below), so that it rounds the same wherever it is
+ * inlined: sample and pmf must compute the very same probabilities. */
+
+/* Angular slack (about radians: it is added to the sine of the bounding sphere's half-angle).
+ * The bounds must never cull a node whose lights can contribute, and the float32 arithmetic
+ * of the angles (normals and cones stored in float32, products of sines and cosines, the
+ * sign tests at exactly pi/2) errs by ~1e-6 rad; 1e-4 covers that with a wide margin, at the
+ * price of keeping a negligible sliver exact bounds would cull. (pbrt relies on cos(pi/2) in
+ * float being -4e-8 instead, which covers only the exactly-grazing case.) Errors that grow
+ * with the coordinates' magnitude (the rounded box centre) are covered by widening the
+ * sphere's radius by a few ulps of the largest coordinate. */
+#ifndef TREE_SIN_SLACK
+#define TREE_SIN_SLACK 1.0e-4f
+#endif
+
+typedef struct {
+    float q;     /* probability of the child `small`, quantised: exactly what fixed_choose uses */
+    int small;   /* 0: the first child, 1: the second */
+} TreeSplit;
+
+/* cos(max(0, a - b)) and sin(max(0, a - b)) of angles a, b in [0, pi] given by sine and cosine. */
+inline float tree_cos_sub_clamped(float sin_a, float cos_a, float sin_b, float cos_b)
+{
+    #pragma OPENCL FP_CONTRACT OFF
+    return cos_a > cos_b ? 1.0f : cos_a * cos_b + sin_a * sin_b;
+}
+
+inline float tree_sin_sub_clamped(float sin_a, float cos_a, float sin_b, float cos_b)
+{
+    #pragma OPENCL FP_CONTRACT OFF
+    return cos_a > cos_b ? 0.0f : sin_a * cos_b - cos_a * sin_b;
+}
+
+/* pbrt-v4's LightBounds::Importance of a node at the shading point (p, n), for one-sided
+ * Lambertian receivers: phi cos(theta') / d^2 times cos(max(0, theta_i - theta_b)), where
+ * - d^2 is the squared distance to the box centre, clamped below by half the box diagonal's
+ *   length (as pbrt);
+ * - theta_b is the half-angle of the cone of directions from p to the box's bounding sphere
+ *   (pi, no angular bound, when p is inside it);
+ * - theta' = max(0, theta_w - theta_o - theta_b), theta_w the angle between the node's normal
+ *   axis w and the direction from the centre to p: 0 importance when cos(theta') is at most
+ *   cos(theta_e), p being outside every light's emission;
+ * - theta_i the angle between n and the direction from p to the centre: the *signed* cosine
+ *   (not pbrt's |cos|, our receivers reflect on their normal's side only), so a node whose
+ *   whole bounding sphere is below p's horizon has importance 0.
+ * The result is positive (at least FLT_MIN, at most FLT_MAX) wherever it is not culled. */
+float light_bounds_importance(global const LightTreeNode *node, float3 p, float3 n)
+{
+    #pragma OPENCL FP_CONTRACT OFF
+    float3 bmin = vload3(0, node->bmin);
+    float3 bmax = vload3(0, node->bmax);
+    float3 pc = 0.5f * (bmin + bmax);
+    float3 v = p - pc;                        /* from the centre towards p */
+    float d2 = dot(v, v);
+    float r = 0.5f * length(bmax - bmin);     /* the box's bounding sphere */
+    float d2c = fmax(fmax(d2, r), FLT_MIN);
+    float3 mag3 = fmax(fmax(fabs(bmin), fabs(bmax)), fabs(p));
+    float mag = fmax(fmax(mag3.x, mag3.y), mag3.z);
+    float rc = r * (1.0f + 4.0f * FLT_EPSILON) + 8.0f * FLT_EPSILON * mag;
+    float d = sqrt(d2);
+    float sin_b = 0.0f, cos_b = -1.0f;        /* inside the sphere: every direction */
+    if (rc < d) {
+        sin_b = fmin(rc / d + TREE_SIN_SLACK, 1.0f);
+        cos_b = sqrt(fmax((1.0f - sin_b) * (1.0f + sin_b), 0.0f));
+    }
+    float inv_d = d > 0.0f ? 1.0f / d : 0.0f;
+
+    /* Emitter side: theta' = max(0, theta_w - theta_o - theta_b). */
+    float3 w = vload3(0, node->w);
+    float cos_o = node->cos_theta_o;
+    float sin_o = sqrt(fmax((1.0f - cos_o) * (1.0f + cos_o), 0.0f));
+    float cos_w = dot(w, v) * inv_d;
+    float sin_w = length(cross(w, v)) * inv_d;
+    float cos_x = tree_cos_sub_clamped(sin_w, cos_w, sin_o, cos_o);
+    float sin_x = tree_sin_sub_clamped(sin_w, cos_w, sin_o, cos_o);
+    float cos_p = tree_cos_sub_clamped(sin_x, cos_x, sin_b, cos_b);
+    if (!(cos_p > node->cos_theta_e))
+        return 0.0f;
+
+    /* Receiver side: cos(max(0, theta_i - theta_b)), signed. */
+    float cos_i = -dot(n, v) * inv_d;
+    float sin_i = length(cross(n, v)) * inv_d;
+    float cos_ip = tree_cos_sub_clamped(sin_i, cos_i, sin_b, cos_b);
+    if (!(cos_ip > 0.0f))
+        return 0.0f;
+
+    float importance = node->phi * cos_p / d2c * cos_ip;
+    return fmin(fmax(importance, FLT_MIN), FLT_MAX);
+}
+
+/* The choice between the children first and first + 1 at the shading point: by their
+ * importances, or by their powers where both importances are 0. */
+inline TreeSplit tree_split(const Scene *s, const ShadingPoint *sp, int first)
+{
+    #pragma OPENCL FP_CONTRACT OFF
+    global const LightTreeNode *a = &s->tree[first];
+    global const LightTreeNode *b = &s->tree[first + 1];
+    float ia = light_bounds_importance(a, sp->p, sp->n);
+    float ib = light_bounds_importance(b, sp->p, sp->n);
+    if (!(ia > 0.0f || ib > 0.0f)) {
+        ia = a->phi;                          /* > 0 for every node of the tree */
+        ib = b->phi;
+    }
+    TreeSplit t;
+    t.small = ia <= ib ? 0 : 1;
+    float lo = fmin(ia, ib), hi = fmax(ia, ib);
+    float ratio = hi > 0.0f ? lo / hi : 0.0f; /* in [0, 1], no overflow */
+    float p = ratio / (1.0f + ratio);         /* in [0, 1/2] */
+    uint k = (uint)(p * 0x1.0p31f);
+    if (lo > 0.0f && k == 0u)
+        k = 1u;
+    t.q = (float)k * 0x1.0p-31f;              /* fixed_choose turns this back into k exactly */
+    return t;
+}
+
+/* Can any light contribute at all: a tree with a light of positive power, and the root's
+ * importance positive. */
+inline bool tree_root_usable(const Scene *s, const ShadingPoint *sp)
+{
+    global const LightTreeNode *root = &s->tree[0];
+    if (s->num_lights <= 0 || (root->is_leaf && root->child < 0))
+        return false;
+    return light_bounds_importance(root, sp->p, sp->n) > 0.0f;
+}
+
+LightChoice light_sampler_sample(const Scene *s, const ShadingPoint *sp, float2 u)
+{
+    LightChoice c;
+    c.light = NO_LIGHT;
+    c.pmf = 0.0f;
+    if (!tree_root_usable(s, sp))
+        return c;
+    global const LightTreeNode *tree = s->tree;
+    FixedUniform f = fixed_uniform(u);
+    float pmf = 1.0f;
+    int node = 0;
+    for (int depth = 0; depth < TREE_MAX_DEPTH && !tree[node].is_leaf; ++depth) {
+        int first = tree[node].child;
+        TreeSplit t = tree_split(s, sp, first);
+        bool to_small = fixed_choose(&f, t.q);
+        pmf *= to_small ? t.q : 1.0f - t.q;
+        node = first + (to_small ? t.small : 1 - t.small);
+    }
+    if (!tree[node].is_leaf)                  /* cannot happen: the depth is at most 63 */
+        return c;
+    c.light = tree[node].child;
+    c.pmf = pmf;
+    return c;
+}
+
+float light_sampler_pmf(const Scene *s, const ShadingPoint *sp, int light)
+{
+    if (light < 0 || light >= s->num_lights)
+        return 0.0f;
+    ulong trail = s->tree_trails[light];
+    if (trail >> 63)                          /* not in the tree: zero power */
+        return 0.0f;
+    if (!tree_root_usable(s, sp))
+        return 0.0f;
+    global const LightTreeNode *tree = s->tree;
+    float pmf = 1.0f;
+    int node = 0;
+    for (int depth = 0; depth < TREE_MAX_DEPTH && !tree[node].is_leaf; ++depth) {
+        int first = tree[node].child;
+        TreeSplit t = tree_split(s, sp, first);
+        int bit = (int)((trail >> depth) & 1ul);
+        pmf *= bit == t.small ? t.q : 1.0f - t.q;
+        node = first + bit;
+    }
+    return (tree[node].is_leaf && tree[node].child == light) ? pmf : 0.0f;
+}

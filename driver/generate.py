@@ -1,0 +1,136 @@
+"""Procedural many-light scenes, written as Mitsuba 3 XML (so Mitsuba renders them too).
+
+A floor with a few boxes under N small square area lights, facing down with a random tilt,
+their powers log-uniform over `decades`; a share of them is enclosed in a closed box (every
+shape occludes from both sides), so their light never leaves it: what an unoccluded-power or
+unoccluded-contribution estimator spends on them is wasted.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import ManylightsError
+
+
+@dataclass(frozen=True)
+class ManyLightsSpec:
+    lights: int = 1000
+    decades: float = 4.0          # light powers spread over this many decades
+    light_size: float = 0.05      # side of each square light
+    occluded: float = 0.0         # share of lights enclosed in a box
+    seed: int = 0
+    width: int = 256
+    height: int = 192
+    spp: int = 16
+    extent: float = 4.0           # lights and floor span [-extent, extent] in x and z
+
+    def validate(self) -> "ManyLightsSpec":
+        if not 1 <= self.lights <= 1_000_000:
+            raise ManylightsError(f"lights must be in 1..10^6 (got {self.lights})")
+        if not (0 <= self.decades <= 30 and math.isfinite(self.decades)):
+            raise ManylightsError(f"decades must be in 0..30 (got {self.decades})")
+        if not (0 < self.light_size < self.extent):
+            raise ManylightsError(f"light size must be in (0, {self.extent}) (got {self.light_size})")
+        if not 0 <= self.occluded <= 1:
+            raise ManylightsError(f"occluded share must be in 0..1 (got {self.occluded})")
+        return self
+
+
+def _matrix(m: np.ndarray) -> str:
+    return " ".join(f"{v:.9g}" for v in m.reshape(-1))
+
+
+def _rotation_to(n: np.ndarray) -> np.ndarray:
+    """A rotation taking +z to the unit vector n (columns: tangent, bitangent, n)."""
+    a = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    t = np.cross(a, n)
+    t /= np.linalg.norm(t)
+    return np.stack([t, np.cross(n, t), n], axis=1)
+
+
+def many_lights_xml(spec: ManyLightsSpec) -> str:
+    spec.validate()
+    rng = np.random.default_rng(spec.seed)
+    n, e = spec.lights, spec.extent
+    centres = np.column_stack([rng.uniform(-e, e, n), rng.uniform(0.6, 2.5, n),
+                               rng.uniform(-e, e, n)])
+    # Facing down, tilted by up to 30 degrees.
+    tilt = np.radians(rng.uniform(0, 30, n))
+    azim = rng.uniform(0, 2 * math.pi, n)
+    normals = np.column_stack([np.sin(tilt) * np.cos(azim), -np.cos(tilt),
+                               np.sin(tilt) * np.sin(azim)])
+    # Radiance log-uniform over the decades, a warm-to-cool tint per light; normalised so the
+    # total power (sum of pi A L) is about 60 whatever N and the size: a floor irradiance of ~1.
+    scale = 10.0 ** rng.uniform(0, spec.decades, n)
+    scale *= 20.0 / (scale.sum() * spec.light_size ** 2)
+    tint = rng.uniform(0.6, 1.0, (n, 3))
+    radiance = scale[:, None] * tint
+    occluded = rng.random(n) < spec.occluded
+    half = spec.light_size / 2
+
+    out = [f'<scene version="3.0.0">',
+           f'  <!-- manylights generate: {n} lights, {spec.decades:g} decades of power, '
+           f'size {spec.light_size:g}, {occluded.sum()} enclosed (seed {spec.seed}) -->',
+           '  <integrator type="direct"/>',
+           '  <sensor type="perspective">',
+           '    <float name="fov" value="55"/>',
+           '    <string name="fov_axis" value="x"/>',
+           f'    <transform name="to_world"><lookat origin="0 {e * 1.1:.6g} {e * 1.9:.6g}" '
+           f'target="0 0.3 0" up="0 1 0"/></transform>',
+           f'    <sampler type="independent"><integer name="sample_count" value="{spec.spp}"/></sampler>',
+           f'    <film type="hdrfilm"><integer name="width" value="{spec.width}"/>'
+           f'<integer name="height" value="{spec.height}"/><rfilter type="box"/></film>',
+           '  </sensor>',
+           '  <bsdf type="diffuse" id="floor"><rgb name="reflectance" value="0.7 0.7 0.7"/></bsdf>',
+           '  <bsdf type="diffuse" id="box"><rgb name="reflectance" value="0.6 0.45 0.3"/></bsdf>',
+           '  <bsdf type="diffuse" id="black"><rgb name="reflectance" value="0 0 0"/></bsdf>',
+           f'  <shape type="rectangle"><transform name="to_world"><rotate x="1" angle="-90"/>'
+           f'<scale value="{e * 1.5:.6g}"/></transform><ref id="floor"/></shape>']
+    for cx, cz, s in ((-1.2, 0.4, 0.5), (1.0, -0.8, 0.35), (0.2, 1.5, 0.25)):
+        out.append(f'  <shape type="cube"><transform name="to_world"><scale value="{s}"/>'
+                   f'<translate x="{cx}" y="{s}" z="{cz}"/></transform><ref id="box"/></shape>')
+    for i in range(n):
+        m = np.eye(4)
+        m[:3, :3] = _rotation_to(normals[i]) * half
+        m[:3, 3] = centres[i]
+        r = radiance[i]
+        out.append(f'  <shape type="rectangle"><transform name="to_world"><matrix value="{_matrix(m)}"/>'
+                   f'</transform><ref id="black"/><emitter type="area"><rgb name="radiance" '
+                   f'value="{r[0]:.6g} {r[1]:.6g} {r[2]:.6g}"/></emitter></shape>')
+        if occluded[i]:
+            c = centres[i]
+            out.append(f'  <shape type="cube"><transform name="to_world"><scale value="{half * 1.5:.6g}"/>'
+                       f'<translate x="{c[0]:.9g}" y="{c[1]:.9g}" z="{c[2]:.9g}"/></transform>'
+                       f'<ref id="black"/></shape>')
+    out.append("</scene>")
+    return "\n".join(out) + "\n"
+
+
+def add_command(subparsers) -> None:
+    g = subparsers.add_parser("generate", help="write a procedural many-light scene (Mitsuba XML)")
+    g.add_argument("-n", "--lights", type=int, default=1000, help="number of lights (1..10^6)")
+    g.add_argument("--decades", type=float, default=4.0, help="spread of light powers")
+    g.add_argument("--light-size", type=float, default=0.05, help="side of each square light")
+    g.add_argument("--occluded", type=float, default=0.0,
+                   help="share of lights enclosed in a box (0..1)")
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--width", type=int, default=256)
+    g.add_argument("--height", type=int, default=192)
+    g.add_argument("--spp", type=int, default=16)
+    g.add_argument("-o", "--output", required=True, help="scene file to write")
+    g.set_defaults(func=cmd_generate)
+
+
+def cmd_generate(args) -> int:
+    from .output import atomic_path
+    spec = ManyLightsSpec(args.lights, args.decades, args.light_size, args.occluded, args.seed,
+                          args.width, args.height, args.spp)
+    text = many_lights_xml(spec)
+    with atomic_path(args.output) as tmp:
+        with open(tmp, "w", encoding="utf-8") as f:
+            f.write(text)
+    return 0

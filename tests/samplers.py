@@ -1,0 +1,123 @@
+"""Running a light sampler's sample and pmf on the device for given shading points, through
+the same program a render uses plus a small test kernel."""
+
+import numpy as np
+import pyopencl as cl
+
+from manylights.buffers import light_records
+from manylights.kernels import render_program_spec
+from manylights.options import RenderOptions
+from manylights.render import light_structures
+
+KERNEL = """
+inline ShadingPoint test_point(global const float *points, int k)
+{
+    ShadingPoint sp;
+    sp.p = vload3(0, points + 9 * k);
+    sp.n = vload3(0, points + 9 * k + 3);
+    sp.albedo = vload3(0, points + 9 * k + 6);
+    sp.wo = sp.n;
+    sp.material = 0;
+    return sp;
+}
+
+inline Scene test_scene(global const Light *lights, int num_lights, global const AliasEntry *alias,
+                        global const LightTreeNode *tree, global const ulong *trails,
+                        global float *cdf, uint item)
+{
+    Scene s;
+    s.lights = lights;
+    s.num_lights = num_lights;
+    s.alias = alias;
+    s.tree = tree;
+    s.tree_trails = trails;
+    s.cdf = cdf + (size_t)item * (size_t)(CDF_SCRATCH ? num_lights : 0);
+    s.num_triangles = 0;
+    return s;
+}
+
+/* Work-item (k, j): `per_item` samples at point k, sample indices j * per_item + i. */
+kernel void sample_lights(global const Light *lights, int num_lights, global const AliasEntry *alias,
+                          global const LightTreeNode *tree, global const ulong *trails,
+                          global float *cdf, global const float *points, uint items_per_point,
+                          uint per_item, uint seed, global int *chosen, global float *pmf)
+{
+    uint g = get_global_id(0);
+    int k = g / items_per_point;
+    uint j = g % items_per_point;
+    Scene s = test_scene(lights, num_lights, alias, tree, trails, cdf, g);
+    ShadingPoint sp = test_point(points, k);
+    for (uint i = 0; i < per_item; ++i) {
+        uint idx = j * per_item + i;
+        Rng r = rng_init(seed, 7u, (uint)k, idx);
+        LightChoice c = light_sampler_sample(&s, &sp, rng_next2(&r));
+        size_t o = (size_t)g * per_item + i;
+        chosen[o] = c.light;
+        pmf[o] = c.pmf;
+    }
+}
+
+kernel void light_pmfs(global const Light *lights, int num_lights, global const AliasEntry *alias,
+                       global const LightTreeNode *tree, global const ulong *trails,
+                       global const float *points, global float *pmf)
+{
+    int k = get_global_id(0), l = get_global_id(1);
+    Scene s = test_scene(lights, num_lights, alias, tree, trails, 0, 0);
+    ShadingPoint sp = test_point(points, k);
+    pmf[k * num_lights + l] = light_sampler_pmf(&s, &sp, l);
+}
+"""
+
+
+class SamplerHarness:
+    def __init__(self, ctx, scene, estimator):
+        self.ctx = ctx
+        self.queue = cl.CommandQueue(ctx)
+        self.scene = scene
+        spec = render_program_spec(scene, RenderOptions(estimator=estimator, mis=False))
+        self.program = cl.Program(ctx, spec.source() + '\n#line 1 "test-kernel"\n' + KERNEL).build(
+            options=spec.options + ["-Werror"])
+        self.cdf_scratch = spec.has("CDF_SCRATCH")
+        mf = cl.mem_flags
+        ro = mf.READ_ONLY | mf.COPY_HOST_PTR
+        structs = light_structures(scene, spec.structures)
+        dummy = np.zeros(1, np.int32)
+        self.light_buf = cl.Buffer(ctx, ro, hostbuf=light_records(scene.lights))
+        self.struct_bufs = [cl.Buffer(ctx, ro, hostbuf=np.ascontiguousarray(structs.get(n, dummy)))
+                            for n in ("alias", "tree", "tree_trails")]
+        self.n = len(scene.lights)
+
+    def _points(self, points):
+        mf = cl.mem_flags
+        pts = np.ascontiguousarray(points, np.float32).reshape(-1)
+        return cl.Buffer(self.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=pts)
+
+    def sample(self, points, samples_per_point, seed=1, per_item=256):
+        """(P, S) chosen light indices and their pmfs."""
+        p = len(points)
+        items = samples_per_point // per_item
+        assert items * per_item == samples_per_point
+        total = p * samples_per_point
+        chosen = np.empty(total, np.int32)
+        pmf = np.empty(total, np.float32)
+        mf = cl.mem_flags
+        bc, bp = (cl.Buffer(self.ctx, mf.WRITE_ONLY, a.nbytes) for a in (chosen, pmf))
+        scratch = cl.Buffer(self.ctx, mf.READ_WRITE,
+                            4 * max(1, p * items * self.n if self.cdf_scratch else 1))
+        self.program.sample_lights(
+            self.queue, (p * items,), None, self.light_buf, np.int32(self.n), *self.struct_bufs,
+            scratch, self._points(points), np.uint32(items), np.uint32(per_item),
+            np.uint32(seed), bc, bp)
+        cl.enqueue_copy(self.queue, chosen, bc)
+        cl.enqueue_copy(self.queue, pmf, bp)
+        return chosen.reshape(p, -1), pmf.reshape(p, -1)
+
+    def pmfs(self, points):
+        """(P, N) pmf(point, light) for every light."""
+        p = len(points)
+        out = np.empty((p, self.n), np.float32)
+        buf = cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY, out.nbytes)
+        self.program.light_pmfs(self.queue, (p, self.n), None, self.light_buf, np.int32(self.n),
+                                *self.struct_bufs, self._points(points), buf)
+        cl.enqueue_copy(self.queue, out, buf)
+        return out
