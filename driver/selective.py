@@ -97,9 +97,10 @@ def _run(job: _Job, count: int, acc: Accumulator) -> int:
     return count * len(job.pixels)
 
 
-def _render_jobs(jobs, acc: Accumulator, bar: Progress, wall0: float, should_stop,
-                 done_samples: int = 0) -> tuple[bool, int]:
+def _render_jobs(jobs, acc: Accumulator, bar: Progress, wall0: float,
+                 should_stop) -> tuple[bool, int]:
     """Interleave the jobs' passes, the least advanced first; (partial?, samples done)."""
+    done_samples = 0
     while True:
         live = [j for j in jobs if j.done < j.spp]
         if not live:

@@ -92,11 +92,17 @@ def test_mis_on_and_off_agree(cornell):
     assert_same_expectation(on, off)
 
 
-def test_deeper_paths_add_light(cornell):
-    """Indirect light is positive: max_depth 3 is brighter than 2 by many standard errors."""
-    d2 = _render(cornell, RenderOptions(estimator="power", integrator="path", max_depth=2), 32, 31)
-    d3 = _render(cornell, RenderOptions(estimator="power", integrator="path", max_depth=3), 32, 32)
-    n = d2.mean.shape[0] * d2.mean.shape[1]
-    diff = d3.mean.mean((0, 1)) - d2.mean.mean((0, 1))
-    se = np.sqrt((d2.variance.sum((0, 1)) + d3.variance.sum((0, 1))) / n**2)
-    assert np.all(diff > 5 * se)
+def test_deeper_paths_add_light():
+    """Indirect light is positive: max_depth 3 is brighter than 2 by many standard errors
+    (emitters hidden from the camera, whose pixel-footprint noise would drown it)."""
+    scene = reduced(ROOT / "scenes" / "cornell-36.xml", 48, 48)
+    scene.hide_emitters = True
+    ds = DeviceScene(scene)
+    runs = [render(scene, spp=32, seed=31 + d, renderer=Renderer(
+        scene, RenderOptions(estimator="power", integrator="path", max_depth=d),
+        device_scene=ds)) for d in (2, 3)]
+    n = 48 * 48
+    lum = np.array([0.2126, 0.7152, 0.0722])
+    diff = (runs[1].mean.mean((0, 1)) - runs[0].mean.mean((0, 1))) @ lum
+    se = np.sqrt((runs[0].variance.sum((0, 1)) + runs[1].variance.sum((0, 1))) @ lum**2) / n
+    assert diff > 5 * se, (diff, se)
