@@ -23,8 +23,8 @@ class ManyLightsSpec:
     light_size: float = 0.05      # side of each square light
     occluded: float = 0.0         # share of lights enclosed in a box
     seed: int = 0
-    width: int = 256
-    height: int = 192
+    width: int = 128
+    height: int = 96
     spp: int = 16
     extent: float = 4.0           # lights and floor span [-extent, extent] in x and z
 
@@ -75,7 +75,8 @@ def many_lights_xml(spec: ManyLightsSpec) -> str:
     out = [f'<scene version="3.0.0">',
            f'  <!-- manylights generate: {n} lights, {spec.decades:g} decades of power, '
            f'size {spec.light_size:g}, {occluded.sum()} enclosed (seed {spec.seed}) -->',
-           '  <integrator type="direct"/>',
+           '  <default name="hide_emitters" value="false"/>',
+           '  <integrator type="direct"><boolean name="hide_emitters" value="$hide_emitters"/></integrator>',
            '  <sensor type="perspective">',
            '    <float name="fov" value="55"/>',
            '    <string name="fov_axis" value="x"/>',
@@ -118,8 +119,8 @@ def add_command(subparsers) -> None:
     g.add_argument("--occluded", type=float, default=0.0,
                    help="share of lights enclosed in a box (0..1)")
     g.add_argument("--seed", type=int, default=0)
-    g.add_argument("--width", type=int, default=256)
-    g.add_argument("--height", type=int, default=192)
+    g.add_argument("--width", type=int, default=128)
+    g.add_argument("--height", type=int, default=96)
     g.add_argument("--spp", type=int, default=16)
     g.add_argument("-o", "--output", required=True, help="scene file to write")
     g.set_defaults(func=cmd_generate)

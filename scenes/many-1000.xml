@@ -1,12 +1,13 @@
 <scene version="3.0.0">
   <!-- manylights generate: 1000 lights, 4 decades of power, size 0.05, 192 enclosed (seed 0) -->
-  <integrator type="direct"/>
+  <default name="hide_emitters" value="false"/>
+  <integrator type="direct"><boolean name="hide_emitters" value="$hide_emitters"/></integrator>
   <sensor type="perspective">
     <float name="fov" value="55"/>
     <string name="fov_axis" value="x"/>
     <transform name="to_world"><lookat origin="0 4.4 7.6" target="0 0.3 0" up="0 1 0"/></transform>
     <sampler type="independent"><integer name="sample_count" value="16"/></sampler>
-    <film type="hdrfilm"><integer name="width" value="256"/><integer name="height" value="192"/><rfilter type="box"/></film>
+    <film type="hdrfilm"><integer name="width" value="128"/><integer name="height" value="96"/><rfilter type="box"/></film>
   </sensor>
   <bsdf type="diffuse" id="floor"><rgb name="reflectance" value="0.7 0.7 0.7"/></bsdf>
   <bsdf type="diffuse" id="box"><rgb name="reflectance" value="0.6 0.45 0.3"/></bsdf>
