@@ -385,3 +385,6 @@ def add_commands(subparsers) -> None:
     c.add_argument("-o", "--output", required=True, help="output folder (created if missing)")
     _add_render_flags(c)
     c.set_defaults(func=cmd_compare)
+
+    from .stability import add_command as add_stability
+    add_stability(subparsers)

@@ -54,7 +54,7 @@ def cmd_render(args) -> int:
     if args.pass_size is not None and args.pass_size < 1:
         raise ManylightsError(f"--pass-size must be at least 1 (got {args.pass_size})")
     scene = load_scene(args.scene, _defines(args.define))
-    out = Path(args.output or Path(args.scene).with_suffix(".exr").name)
+    out = Path(args.output or args.resume or Path(args.scene).with_suffix(".exr").name)
     png = Path(args.png) if args.png else out.with_suffix(".png")
     js = Path(args.json) if args.json else out.with_suffix(".json")
     if out.suffix.lower() != ".exr":
@@ -65,8 +65,17 @@ def cmd_render(args) -> int:
     options = render_options(args)
     if args.regions and args.adaptive is not None:
         raise ManylightsError("give --regions or --adaptive, not both")
+    if args.cluster and (args.regions or args.adaptive is not None):
+        raise ManylightsError("--cluster renders plain renders only (not --regions or --adaptive)")
     if args.png_overlay and not (args.regions or args.adaptive is not None):
         raise ManylightsError("--png-overlay draws region borders: it needs --regions or --adaptive")
+    resume = None
+    if args.resume:
+        if args.regions or args.adaptive is not None:
+            raise ManylightsError("--resume continues plain renders only (not --regions or --adaptive)")
+        resume = _load_resume(args, options, scene)
+    if args.seed is None:
+        args.seed = 0
     plan = None
     if args.regions:
         from .regions import load_plan
@@ -82,6 +91,16 @@ def cmd_render(args) -> int:
         from .selective import render_adaptive
         result = render_adaptive(scene, args.adaptive, options, pilot_spp=args.pilot_spp,
                                  max_spp=args.spp, **common)
+    elif getattr(args, "cluster", None):
+        from .distributed import render_distributed
+        more = {} if resume is None else dict(accumulator=resume[0],
+                                              start_sample=resume[1]["next_sample"])
+        result = render_distributed(scene, options, spp=args.spp, cluster=args.cluster,
+                                    **more, **common)
+    elif resume is not None:
+        acc, record = resume
+        result = render(scene, options, spp=args.spp, accumulator=acc,
+                        start_sample=record["next_sample"], **common)
     else:
         result = render(scene, options, spp=args.spp, **common)
     meta = result.metadata
@@ -90,7 +109,7 @@ def cmd_render(args) -> int:
         from .selective import region_attributes
         write_exr(out, result, {"region": region}, region_attributes(result))
     else:
-        write_exr(out, result)
+        _write_exr_resumable(out, result, args, options)
     if not args.no_png:
         rgb = result.mean
         if args.png_overlay:
@@ -110,6 +129,67 @@ def cmd_render(args) -> int:
               f"{meta['shadow_rays_per_second'] / 1e6:.2f} M shadow rays/s, "
               f"{meta['nonfinite_samples']} non-finite samples", file=sys.stderr)
     return 0
+
+
+def _scene_identity(args) -> str:
+    import hashlib
+    import json
+    h = hashlib.sha256(Path(args.scene).read_bytes())
+    h.update(json.dumps(_defines(args.define), sort_keys=True).encode())
+    return h.hexdigest()
+
+
+def _load_resume(args, options, scene):
+    """(Accumulator, record) of the partial render args.resume, checked against this run;
+    sets args.seed and args.spp from it where they are not given."""
+    from .output import RESUME_ATTRIBUTE, read_accumulators, read_exr
+    src = Path(args.resume)
+    if not src.is_file():
+        raise ManylightsError(f"{src}: no such file to resume")
+    _, meta = read_exr(src)
+    if int(meta.get("manylights:partial", 0)) != 1:
+        raise ManylightsError(f"{src}: not a partial render, nothing to resume")
+    name = meta.get(RESUME_ATTRIBUTE)
+    if not name or not (src.parent / name).is_file():
+        raise ManylightsError(f"{src}: its resume accumulators ({name or 'not named'}) are missing")
+    acc, record = read_accumulators(src.parent / name)
+    if record.get("scene_sha256") != _scene_identity(args):
+        raise ManylightsError(f"{src}: was rendered from a different scene file or -D values "
+                              f"({record.get('scene')})")
+    if record.get("options") != options.as_dict():
+        diff = sorted(k for k, v in options.as_dict().items() if record["options"].get(k) != v)
+        raise ManylightsError(f"{src}: was rendered with other options ({', '.join(diff)})")
+    if args.seed is None:
+        args.seed = record["seed"]
+    elif args.seed != record["seed"]:
+        raise ManylightsError(f"{src}: was rendered with --seed {record['seed']}, not {args.seed}")
+    if (record.get("width"), record.get("height")) != (scene.sensor.width, scene.sensor.height) \
+            or acc.num_pixels != scene.sensor.width * scene.sensor.height:
+        raise ManylightsError(f"{src}: its film size differs from the scene's")
+    if args.spp is None:
+        args.spp = record["spp_requested"]
+    if args.spp <= record["next_sample"]:
+        raise ManylightsError(f"{src}: already has {record['next_sample']} spp; --spp must be more")
+    return acc, record
+
+
+def _write_exr_resumable(out: Path, result, args, options) -> None:
+    """The EXR; for a partial render first the float64 accumulators beside it (sidecar .npz,
+    named in the EXR), so that `--resume` can continue it bit for bit."""
+    from .output import RESUME_ATTRIBUTE, resume_path, write_accumulators, write_exr
+    side = resume_path(out)
+    meta = result.metadata
+    if result.partial and getattr(result, "accumulator", None) is not None:
+        write_accumulators(side, result.accumulator, {
+            "scene": str(args.scene), "scene_sha256": _scene_identity(args),
+            "options": options.as_dict(), "seed": meta["seed"], "next_sample": meta["spp"],
+            "spp_requested": meta["spp_requested"], "width": meta["width"],
+            "height": meta["height"]})
+        write_exr(out, result, metadata={RESUME_ATTRIBUTE: side.name})
+    else:
+        write_exr(out, result)
+        if side.exists():   # the accumulators of the partial render this one finished
+            side.unlink()
 
 
 def cmd_devices(args) -> int:
@@ -164,13 +244,19 @@ def build_parser() -> argparse.ArgumentParser:
                    help="direct-light estimator (default: uniform)")
     add_render_options(r)
     r.add_argument("--spp", type=int, default=None, help="samples per pixel (default: the scene's)")
-    r.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    r.add_argument("--seed", type=int, default=None, help="random seed (default: 0)")
+    r.add_argument("--resume", metavar="OUT.exr",
+                   help="continue the partial render OUT.exr (written by an interrupted render) "
+                        "to --spp (default: its requested spp); same scene, options and seed")
     r.add_argument("-o", "--output", help="output EXR (default: SCENE_NAME.exr here)")
     r.add_argument("--png", help="PNG preview (default: the output with .png)")
     r.add_argument("--no-png", action="store_true", help="write no PNG preview")
     r.add_argument("--json", help="JSON run record (default: the output with .json)")
     r.add_argument("--exposure", type=float, default=0.0, help="PNG exposure in stops")
     r.add_argument("--device", help="OpenCL device whose 'platform: name' contains this")
+    r.add_argument("--cluster", metavar="local[:N]|tcp://HOST:PORT",
+                   help="render the passes on a Dask cluster: N local worker processes "
+                        "(default 2) or a running scheduler")
     r.add_argument("--pass-size", type=int, default=None, help="samples per pixel per pass")
     r.add_argument("-D", "--define", action="append", metavar="NAME=VALUE",
                    help="set a scene parameter ($NAME), as Mitsuba's -D")

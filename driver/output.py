@@ -146,3 +146,48 @@ def read_exr(path) -> tuple[dict[str, np.ndarray], dict]:
         raise ManylightsError(f"{path}: cannot read image pixels")
     data = np.asarray(data).reshape(spec.height, spec.width, spec.nchannels)
     return {n: data[..., i] for i, n in enumerate(names)}, meta
+
+
+# --- resuming a partial render ---------------------------------------------------------------
+# EXR channels are half, float or uint: the float64 accumulators (sum, sum of squares) that a
+# bit-identical resume needs are kept in a sidecar .npz beside the EXR, written atomically and
+# named by the EXR attribute RESUME_ATTRIBUTE.
+RESUME_ATTRIBUTE = "manylights:resume_file"
+RESUME_VERSION = 1
+
+
+def resume_path(exr_path) -> Path:
+    p = Path(exr_path)
+    return p.with_name(p.stem + ".resume.npz")
+
+
+def write_accumulators(path, acc, record: dict) -> None:
+    """Write an Accumulator and the run identity `record` (JSON-able: seed, next sample index,
+    options, scene hash, size) to `path` atomically."""
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            np.savez(f, sum=acc.sum, sum_sq=acc.sum_sq, count=acc.count,
+                     nonfinite=np.int64(acc.nonfinite),
+                     record=np.array(json.dumps(dict(record, version=RESUME_VERSION),
+                                                sort_keys=True)))
+
+
+def read_accumulators(path):
+    """(Accumulator, record) from a file of write_accumulators."""
+    from .accumulate import Accumulator
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            s, s2, count = z["sum"], z["sum_sq"], z["count"]
+            nonfinite = int(z["nonfinite"])
+            record = json.loads(str(z["record"]))
+    except (OSError, KeyError, ValueError) as e:
+        raise ManylightsError(f"{path}: cannot read the resume accumulators ({e})") from None
+    if (s.dtype != np.float64 or s2.dtype != np.float64 or s.ndim != 2 or s.shape != s2.shape
+            or count.shape != (s.shape[0],) or record.get("version") != RESUME_VERSION):
+        raise ManylightsError(f"{path}: not a manylights resume file of version {RESUME_VERSION}")
+    acc = Accumulator(s.shape[0], s.shape[1])
+    acc.sum[...] = s
+    acc.sum_sq[...] = s2
+    acc.count[...] = count
+    acc.nonfinite = nonfinite
+    return acc, record

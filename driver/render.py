@@ -211,6 +211,8 @@ class RenderResult:
     variance: np.ndarray      # (H, W, 3) float64, variance of the pixel mean
     samples: np.ndarray       # (H, W) int64 samples accumulated per pixel
     metadata: dict = field(default_factory=dict)
+    # The float64 accumulators (for resuming a partial render: output.write_accumulators).
+    accumulator: Accumulator | None = field(default=None, repr=False, compare=False)
 
     @property
     def partial(self) -> bool:
@@ -221,22 +223,35 @@ def render(scene: Scene, options: RenderOptions | str = "uniform", spp: int | No
            seed: int = 0,
            pass_size: int | None = None, device: str | None = None,
            renderer: Renderer | None = None, progress: bool = False,
-           should_stop=None) -> RenderResult:
+           should_stop=None, accumulator: Accumulator | None = None,
+           start_sample: int = 0) -> RenderResult:
     """Render `spp` samples per pixel (default: the scene's) in passes.
 
     `should_stop()` is asked after every pass; when it says yes, the render ends there and
-    its result is marked partial."""
+    its result is marked partial. Resuming: `accumulator` holds samples 0 .. start_sample - 1
+    of every pixel (same scene, options and seed); the render adds start_sample .. spp - 1 to
+    it, so the result is bit for bit that of an uninterrupted render."""
     wall0 = time.perf_counter()
     spp = scene.sensor.spp if spp is None else int(spp)
     if spp < 1:
         raise ManylightsError(f"spp must be at least 1 (got {spp})")
+    if spp > 2**32:  # sample indices are 32-bit: fail now, not after 2^32 samples
+        raise ManylightsError(f"spp must be at most 2^32 = {2**32} (got {spp})")
     r = renderer or Renderer(scene, options, device)
     k = pass_size or r.default_pass_size()
-    acc = Accumulator(r.num_pixels)
+    if accumulator is None:
+        if start_sample != 0:
+            raise ManylightsError("resuming at a sample index needs the accumulators")
+        acc = Accumulator(r.num_pixels)
+    else:
+        acc = accumulator
+        if acc.num_pixels != r.num_pixels or not 0 <= start_sample < spp:
+            raise ManylightsError(f"cannot resume: {acc.num_pixels} pixels, next sample "
+                                  f"{start_sample}, for a {r.num_pixels}-pixel render of {spp} spp")
     bar = Progress(spp, enabled=progress)
     kernel_seconds = 0.0
     shadow_rays = 0
-    done = 0
+    done = int(start_sample)
     partial = False
     while done < spp:
         count = min(k, spp - done)
@@ -251,7 +266,7 @@ def render(scene: Scene, options: RenderOptions | str = "uniform", spp: int | No
             partial = True
             break
     wall = time.perf_counter() - wall0
-    samples_total = done * r.num_pixels
+    samples_total = (done - start_sample) * r.num_pixels
     bar.close()
     h, w = r.height, r.width
     meta = {
@@ -266,6 +281,7 @@ def render(scene: Scene, options: RenderOptions | str = "uniform", spp: int | No
         "seed": seed,
         "pass_size": k,
         "partial": partial,
+        "resumed_at": int(start_sample),
         "seconds": wall,
         "wall_seconds": wall,
         "kernel_seconds": kernel_seconds,
@@ -288,4 +304,4 @@ def render(scene: Scene, options: RenderOptions | str = "uniform", spp: int | No
         "host": platform.node(),
     }
     return RenderResult(acc.mean().reshape(h, w, 3), acc.variance_of_mean().reshape(h, w, 3),
-                        acc.count.reshape(h, w), meta)
+                        acc.count.reshape(h, w), meta, accumulator=acc)
