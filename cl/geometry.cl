@@ -1,4 +1,10 @@
-/* Ray-triangle intersection (Moller-Trumbore). Returns t in (tmin, tmax) or -1. */
+/* Ray-triangle intersection (Moller-Trumbore). Returns t in (tmin, tmax) or -1.
+ * The barycentric bounds are widened by BARY_EPS: two triangles sharing an edge (the
+ * diagonal of a quad, the edges of a closed box) must not both miss a ray that crosses the
+ * edge, which rounding otherwise lets about one ray in 10^6 do, lighting the inside of a
+ * closed box. The price is hits up to 1e-6 of a triangle's size outside its edges. */
+
+#define BARY_EPS 1e-6f
 
 inline float3 tri_vertex(global const float *verts, int tri, int k)
 {
@@ -18,11 +24,11 @@ inline float intersect_triangle(float3 o, float3 d, float3 v0, float3 v1, float3
     float inv = 1.0f / det;
     float3 tv = o - v0;
     float u = dot(tv, pv) * inv;
-    if (u < 0.0f || u > 1.0f)
+    if (u < -BARY_EPS || u > 1.0f + BARY_EPS)
         return -1.0f;
     float3 qv = cross(tv, e1);
     float v = dot(d, qv) * inv;
-    if (v < 0.0f || u + v > 1.0f)
+    if (v < -BARY_EPS || u + v > 1.0f + BARY_EPS)
         return -1.0f;
     float t = dot(e2, qv) * inv;
     if (!(t > tmin && t < tmax))

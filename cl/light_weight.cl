@@ -72,22 +72,37 @@ float light_importance(const Scene *s, const ShadingPoint *sp, int light)
     }
     if (m < 3)
         return 0.0f;
-    float w = lum * polygon_projected_solid_angle(clipped, m, n);
-    /* A light seen under a tiny angle can round to 0 although part of it is above the
-     * horizon; it must keep a positive probability (else the estimator is biased), and the
-     * centroid's cosines give its importance to first order. */
-    if (!(w > 0.0f)) {
-        float3 ctr = (float3)(0.0f);
-        for (int i = 0; i < m; ++i)
-            ctr += clipped[i];
-        ctr /= (float)m;
-        float d2 = dot(ctr, ctr);
-        float cos_s = fmax(dot(n, ctr), 0.0f) * rsqrt(d2);
-        float cos_l = fmax(-dot(nl, ctr), 0.0f) * rsqrt(d2);
-        w = lum * L->area * cos_s * cos_l / d2;
-        w = w > 0.0f ? w : FLT_MIN;
+    /* A light seen under a small angle: Lambert's formula sums edge terms of order size/d
+     * to a result of order (size/d)^2, and in float32 that cancellation leaves nothing right
+     * below size/d ~ 1e-3 (a 1e-6 light came out 0, negative or off by orders of magnitude,
+     * which made the estimator's variance explode). There the first-order form
+     * A cos_s cos_l / d^2 at the centroid is exact to O((size/d)^2). The clipped polygon's
+     * centroid and area serve both: unclipped they are the light's. */
+    float3 ctr = (float3)(0.0f);
+    for (int i = 0; i < m; ++i)
+        ctr += clipped[i];
+    ctr /= (float)m;
+    float d2 = dot(ctr, ctr);
+    float r2 = 0.0f;
+    for (int i = 0; i < m; ++i) {
+        float3 e = clipped[i] - ctr;
+        r2 = fmax(r2, dot(e, e));
     }
-    return w;
+    float w;
+    if (r2 < 1e-4f * d2) {
+        float3 area2 = (float3)(0.0f);   /* twice the clipped polygon's vector area */
+        for (int i = 1; i + 1 < m; ++i)
+            area2 += cross(clipped[i] - clipped[0], clipped[i + 1] - clipped[0]);
+        float inv_d = rsqrt(d2);
+        float cos_s = fmax(dot(n, ctr), 0.0f) * inv_d;
+        float cos_l = fmax(-dot(nl, ctr), 0.0f) * inv_d;
+        w = lum * 0.5f * length(area2) * cos_s * cos_l / d2;
+    } else {
+        w = lum * polygon_projected_solid_angle(clipped, m, n);
+    }
+    /* Part of the light is above the horizon and in front of it: it can contribute, so it
+     * keeps a positive probability however small its share (else the estimator is biased). */
+    return w > 0.0f ? w : FLT_MIN;
 }
 
 /* Kahan-compensated running sum: thousands of weights over many decades. */

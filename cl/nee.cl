@@ -8,10 +8,14 @@ inline float ray_epsilon(float3 p)
     return 1e-5f * (1.0f + m);
 }
 
+/* a^2 / (a^2 + b^2), written as 1 / (1 + (b/a)^2): the squares themselves overflow float32
+ * once a density passes ~1.8e19 (a light seen edge-on), and inf / inf is NaN. */
 inline float power_heuristic(float a, float b)
 {
-    float a2 = a * a, b2 = b * b;
-    return a2 > 0.0f ? a2 / (a2 + b2) : 0.0f;
+    if (!(a > 0.0f))
+        return 0.0f;
+    float r = b / a;
+    return 1.0f / (1.0f + r * r);
 }
 
 /* Is the segment from the shading point to a point at distance dist along wi free? */

@@ -1,7 +1,7 @@
 """Stiff and extreme cases (analysis/stability.py): no NaN or Inf, no bias against `all`.
 
 A fast subset of `manylights stability`: small films, every estimator of the registry. The
-cases that found kernel bugs are kept as strict xfails with what they found."""
+cases that found kernel bugs keep a test each, with what they found."""
 
 import json
 import math
@@ -70,7 +70,7 @@ def test_stability_command_unknown_case(tmp_path):
     assert not (tmp_path / "st").exists()
 
 
-# --- what the study found (kernel bugs, left for the kernels' owner) --------------------------
+# --- what the study found (kernel bugs, each fixed; the tests keep them fixed) ---------------
 
 def _lights_on_floor_scene():
     s = st.base_scene(W, H, 4)
@@ -81,12 +81,11 @@ def _lights_on_floor_scene():
     return st.add_quad_lights(s, *st._down_quads([[0.0, 3.0, 0.0]], 0.5), st._grey([10.0]))
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "kernel bug: lights lying in the receiver's plane (floor at y = 0, lights facing down at "
-    "y = 0) give NaN samples with `all` (415 of 16 spp x 432 px, seed 2) and `tree` (1) with "
-    "MIS on, none with --mis off: the light pdf of a point seen edge-on is huge and "
-    "nee.cl power_heuristic squares pmf * pdf, inf / inf = NaN once it passes 1.8e19 (rarer with a "
-    "smaller pmf: uniform and power 1 each at 48x36, 32 spp, in the full study)"))
+# Found by the stability study (fixed): lights lying in the receiver's plane (floor at y = 0,
+# lights facing down at y = 0) gave NaN samples with `all` (415 of 16 spp x 432 px, seed 2) and
+# `tree` (1) with MIS on, none with --mis off: the light pdf of a point seen edge-on is huge
+# and nee.cl power_heuristic squares pmf * pdf, inf / inf = NaN once it passes 1.8e19 (rarer with
+# a smaller pmf: uniform and power 1 each at 48x36, 32 spp, in the full study)
 def test_lights_coplanar_with_the_floor_give_no_nonfinite_samples():
     scene = _lights_on_floor_scene()
     ds = DeviceScene(scene)
@@ -97,10 +96,9 @@ def test_lights_coplanar_with_the_floor_give_no_nonfinite_samples():
     assert bad == {"all": 0, "tree": 0}
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "kernel bug: lights of side 1e-6 (radiance 3.2e11): `contribution` and `contribution-cdf` "
-    "are biased low (image mean 0.043 and 0.048 against 0.094 for `all`, worst-channel Z -17 and "
-    "-6.5 at 16 spp); uniform and power agree with `all`"))
+# Found by the stability study (fixed): lights of side 1e-6 (radiance 3.2e11): `contribution`
+# and `contribution-cdf` were biased low (image mean 0.043 and 0.048 against 0.094 for `all`,
+# worst-channel Z -17 and -6.5 at 16 spp); uniform and power agree with `all`
 def test_tiny_lights_contribution_unbiased():
     s = st.base_scene(W, H, 4)
     rng = np.random.default_rng(15)
@@ -114,11 +112,11 @@ def test_tiny_lights_contribution_unbiased():
         assert abs(st.whole_image_z(r.mean, r.variance, ref.mean, ref.variance)) < BOUND, name
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "kernel bug: every light enclosed in a closed box (generate --occluded 1), yet `all` "
-    "lights pixel (row 15, col 14) of a 24x18 film to 2.4e-7 at 16 spp, seed 1: a shadow ray "
-    "leaks through a closed box (about 1 in 10^6 rays; `all` sends 100 per sample, the "
-    "selecting estimators 1; the full study's 48x36 film shows it with uniform too, 2.3e-5)"))
+# Found by the stability study (fixed): every light enclosed in a closed box (generate
+# --occluded 1), yet `all` lit pixel (row 15, col 14) of a 24x18 film to 2.4e-7 at 16 spp,
+# seed 1: a shadow ray leaked through a closed box (about 1 in 10^6 rays; `all` sends 100 per
+# sample, the selecting estimators 1; the full study's 48x36 film shows it with uniform too,
+# 2.3e-5)
 def test_all_occluded_image_is_exactly_zero_with_all():
     scene = st.case_all_occluded(W, H, 4, True)
     r = render(scene, "all", spp=16, seed=1)
