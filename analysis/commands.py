@@ -7,6 +7,7 @@ import math
 import sys
 from pathlib import Path
 
+from manylights.cli import add_render_options, parse_defines, render_options
 from manylights.errors import ManylightsError
 
 DEFAULT_SPP_BUDGETS = "1,2,4,8,16"
@@ -15,29 +16,9 @@ DEFAULT_TIME_BUDGETS = "0.25,0.5,1,2"
 
 # ----------------------------------------------------------------------------- shared flags
 
-def _defines(items) -> dict[str, str]:
-    out = {}
-    for it in items or []:
-        if "=" not in it:
-            raise ManylightsError(f"-D expects name=value (got '{it}')")
-        k, v = it.split("=", 1)
-        out[k.strip()] = v.strip()
-    return out
-
-
 def _add_render_flags(p) -> None:
-    from manylights.options import INTEGRATORS, RIS_SOURCES
-    p.add_argument("--integrator", choices=INTEGRATORS, default=None,
-                   help="integrator (default: the scene's)")
-    p.add_argument("--max-depth", type=int, default=None,
-                   help="path depth, -1 unbounded (default: the scene's)")
-    p.add_argument("--mis", choices=("on", "off"), default="on",
-                   help="light/BSDF multiple importance sampling (default: on)")
-    p.add_argument("--shadow-rays", type=int, default=1,
-                   help="next-event estimates per vertex (default: 1)")
-    p.add_argument("--candidates", type=int, default=8, help="RIS candidates (default: 8)")
-    p.add_argument("--ris-source", choices=RIS_SOURCES, default="power",
-                   help="where RIS candidates come from (default: power)")
+    """The render options of `manylights render`, and the flags every analysis run shares."""
+    add_render_options(p)
     p.add_argument("-D", "--define", action="append", metavar="NAME=VALUE",
                    help="set a scene parameter ($NAME), as Mitsuba's -D")
     p.add_argument("--device", help="OpenCL device whose 'platform: name' contains this")
@@ -46,13 +27,9 @@ def _add_render_flags(p) -> None:
 
 
 def _options(args, estimator: str):
-    from manylights.options import RenderOptions
     if args.pass_size is not None and args.pass_size < 1:
         raise ManylightsError(f"--pass-size must be at least 1 (got {args.pass_size})")
-    return RenderOptions(estimator=estimator, integrator=args.integrator,
-                         max_depth=args.max_depth, mis=args.mis == "on",
-                         shadow_rays=args.shadow_rays, candidates=args.candidates,
-                         ris_source=args.ris_source).validate()
+    return render_options(args, estimator)
 
 
 def _options_text(opts) -> str:
@@ -92,7 +69,7 @@ def cmd_variance(args) -> int:
     if args.runs < 1:
         raise ManylightsError(f"--runs must be at least 1 (got {args.runs})")
     opts = _options(args, args.estimator)
-    scene = load_scene(args.scene, _defines(args.define))
+    scene = load_scene(args.scene, parse_defines(args.define))
     out = _out_dir(args.output)
     study = variance.render_variance_study(scene, opts, args.spp, args.runs, args.seed,
                                            args.device, args.pass_size)
@@ -216,7 +193,7 @@ def cmd_compare(args) -> int:
     if args.seed < 0:
         raise ManylightsError(f"--seed must be at least 0 (got {args.seed})")
     base = _options(args, names[0])
-    scene = load_scene(args.scene, _defines(args.define))
+    scene = load_scene(args.scene, parse_defines(args.define))
     width, height = scene.sensor.width, scene.sensor.height
     crop = _parse_crop(args.crop, width, height)
     seeds = compare.assign_seeds(names, budgets, args.seed)

@@ -10,37 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from manylights.errors import ManylightsError
-from manylights.output import atomic_path, read_exr
-
-
-def _set_attribute(spec, name: str, value) -> None:
-    # As manylights.output does: ints that fit as ints, floats as floats, others as text.
-    if isinstance(value, bool):
-        spec.attribute(name, int(value))
-    elif isinstance(value, (int, np.integer)) and -2**31 <= int(value) < 2**31:
-        spec.attribute(name, int(value))
-    elif isinstance(value, (float, np.floating)):
-        spec.attribute(name, float(value))
-    else:
-        spec.attribute(name, str(value))
-
-
-def _write(path, pixels: np.ndarray, channel_names, metadata: dict, fmt) -> None:
-    import OpenImageIO as oiio
-    h, w, c = pixels.shape
-    spec = oiio.ImageSpec(w, h, c, fmt)
-    spec.channelnames = tuple(channel_names)
-    for k, v in (metadata or {}).items():
-        _set_attribute(spec, k, v)
-    with atomic_path(path) as tmp:
-        out = oiio.ImageOutput.create(tmp)
-        if out is None:
-            raise ManylightsError(f"{path}: cannot write this format ({oiio.geterror()})")
-        try:
-            if not out.open(tmp, spec) or not out.write_image(np.ascontiguousarray(pixels)):
-                raise ManylightsError(f"{path}: write failed ({out.geterror()})")
-        finally:
-            out.close()
+from manylights.output import atomic_path, read_exr, write_image
 
 
 def write_channels_exr(path, channels: dict[str, np.ndarray], metadata: dict | None = None) -> None:
@@ -51,14 +21,14 @@ def write_channels_exr(path, channels: dict[str, np.ndarray], metadata: dict | N
     if not np.isfinite(pixels).all():
         bad = [n for n in names if not np.isfinite(channels[n]).all()]
         raise AssertionError(f"non-finite values in channels {bad} (a bug in manylights)")
-    _write(str(path), pixels, names, metadata or {}, oiio.FLOAT)
+    write_image(str(path), pixels, names, metadata or {}, oiio.FLOAT)
 
 
 def write_png8(path, rgb8: np.ndarray, metadata: dict | None = None) -> None:
     """An 8-bit RGB PNG of display values (no transform applied)."""
     import OpenImageIO as oiio
     md = {k: str(v) for k, v in (metadata or {}).items()}
-    _write(str(path), np.asarray(rgb8, np.uint8), ("R", "G", "B"), md, oiio.UINT8)
+    write_image(str(path), np.asarray(rgb8, np.uint8), ("R", "G", "B"), md, oiio.UINT8)
 
 
 def write_csv(path, rows: list[dict], columns) -> None:

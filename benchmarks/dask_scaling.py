@@ -54,7 +54,7 @@ def _cluster(client, scene, spp, pass_size, repeats, in_flight=None) -> dict:
     for i in range(repeats):
         work = []
         t = time.perf_counter()
-        res = render_distributed(scene, "uniform", client, spp=spp, seed=i, pass_size=pass_size,
+        render_distributed(scene, "uniform", client, spp=spp, seed=i, pass_size=pass_size,
                                  in_flight=in_flight, on_pass=lambda p: work.append(p))
         dt = time.perf_counter() - t
         if best is None or dt < best["seconds"]:

@@ -17,7 +17,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pyopencl as cl
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from samplers import SamplerHarness  # noqa: E402  (the tests' harness: the render's program)

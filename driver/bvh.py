@@ -265,7 +265,7 @@ def _best_splits(cen, box, seg, count, s_box, c_min, c_max, bins):
     bool (right of the best plane) and cost (S,) float64 (min over planes of N_L A_L + N_R A_R,
     half areas; inf where no plane separates the centroids).
     """
-    S, m = count.size, seg.size
+    S = count.size
     # Bin of each centroid per axis. Extent 0 puts everything in bin 0; a scale that overflows
     # float32 is capped, and so is the product (before the integer cast). Rounding does not
     # matter: a triangle's bin is computed once and used both for the SAH and the partition.

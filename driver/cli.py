@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import sys
 from pathlib import Path
@@ -13,7 +14,8 @@ from .errors import ManylightsError
 EXIT_USAGE = 2
 
 
-def _defines(items) -> dict[str, str]:
+def parse_defines(items) -> dict[str, str]:
+    """-D NAME=VALUE flags as a dict, for the scene's $NAME parameters."""
     out = {}
     for it in items or []:
         if "=" not in it:
@@ -53,7 +55,9 @@ def cmd_render(args) -> int:
         raise ManylightsError(f"--spp must be at least 1 (got {args.spp})")
     if args.pass_size is not None and args.pass_size < 1:
         raise ManylightsError(f"--pass-size must be at least 1 (got {args.pass_size})")
-    scene = load_scene(args.scene, _defines(args.define))
+    if not math.isfinite(args.exposure):
+        raise ManylightsError(f"--exposure must be a finite number of stops (got {args.exposure})")
+    scene = load_scene(args.scene, parse_defines(args.define))
     out = Path(args.output or args.resume or Path(args.scene).with_suffix(".exr").name)
     png = Path(args.png) if args.png else out.with_suffix(".png")
     js = Path(args.json) if args.json else out.with_suffix(".json")
@@ -135,7 +139,7 @@ def _scene_identity(args) -> str:
     import hashlib
     import json
     h = hashlib.sha256(Path(args.scene).read_bytes())
-    h.update(json.dumps(_defines(args.define), sort_keys=True).encode())
+    h.update(json.dumps(parse_defines(args.define), sort_keys=True).encode())
     return h.hexdigest()
 
 
@@ -216,9 +220,10 @@ def add_render_options(p) -> None:
                    help="ris: where candidates come from (default: power)")
 
 
-def render_options(args):
+def render_options(args, estimator: str | None = None):
+    """The RenderOptions the flags of add_render_options ask for (estimator: --estimator's)."""
     from .options import RenderOptions
-    return RenderOptions(estimator=args.estimator, integrator=args.integrator,
+    return RenderOptions(estimator=estimator or args.estimator, integrator=args.integrator,
                          max_depth=args.max_depth, mis=args.mis == "on",
                          shadow_rays=args.shadow_rays, candidates=args.candidates,
                          ris_source=args.ris_source).validate()

@@ -72,7 +72,7 @@ def many_lights_xml(spec: ManyLightsSpec) -> str:
     occluded = rng.random(n) < spec.occluded
     half = spec.light_size / 2
 
-    out = [f'<scene version="3.0.0">',
+    out = ['<scene version="3.0.0">',
            f'  <!-- manylights generate: {n} lights, {spec.decades:g} decades of power, '
            f'size {spec.light_size:g}, {occluded.sum()} enclosed (seed {spec.seed}) -->',
            '  <default name="hide_emitters" value="false"/>',

@@ -48,7 +48,8 @@ def atomic_path(path: str | os.PathLike):
         raise
 
 
-def _set_attribute(spec, name: str, value) -> None:
+def set_attribute(spec, name: str, value) -> None:
+    """An image attribute: ints that fit as ints, floats as floats, anything else as text."""
     if isinstance(value, bool):
         spec.attribute(name, int(value))
     elif isinstance(value, (int, np.integer)) and -2**31 <= int(value) < 2**31:
@@ -59,19 +60,20 @@ def _set_attribute(spec, name: str, value) -> None:
         spec.attribute(name, str(value))
 
 
-def _write_image(path: str, pixels: np.ndarray, channel_names, metadata: dict, fmt) -> None:
+def write_image(path: str, pixels: np.ndarray, channel_names, metadata: dict | None, fmt) -> None:
+    """(H, W, C) pixels with named channels and attributes, written atomically."""
     import OpenImageIO as oiio
     h, w, c = pixels.shape
     spec = oiio.ImageSpec(w, h, c, fmt)
     spec.channelnames = tuple(channel_names)
-    for k, v in metadata.items():
-        _set_attribute(spec, k, v)
+    for k, v in (metadata or {}).items():
+        set_attribute(spec, k, v)
     with atomic_path(path) as tmp:
         out = oiio.ImageOutput.create(tmp)
         if out is None:
             raise ManylightsError(f"{path}: cannot write this format ({oiio.geterror()})")
         try:
-            if not out.open(tmp, spec) or not out.write_image(pixels):
+            if not out.open(tmp, spec) or not out.write_image(np.ascontiguousarray(pixels)):
                 raise ManylightsError(f"{path}: write failed ({out.geterror()})")
         finally:
             out.close()
@@ -93,7 +95,7 @@ def write_exr(path, result, channels: dict | None = None, metadata: dict | None 
         raise AssertionError("non-finite value reached the EXR writer (a bug in manylights)")
     attributes = exr_metadata(result.metadata)
     attributes.update(metadata or {})
-    _write_image(str(path), pixels, EXR_CHANNELS + tuple(extra), attributes, oiio.FLOAT)
+    write_image(str(path), pixels, EXR_CHANNELS + tuple(extra), attributes, oiio.FLOAT)
 
 
 def to_srgb8(rgb: np.ndarray, exposure: float = 0.0) -> np.ndarray:
@@ -109,7 +111,7 @@ def write_png(path, rgb: np.ndarray, exposure: float = 0.0, metadata: dict | Non
     import OpenImageIO as oiio
     md = {k: str(v) for k, v in (metadata or {}).items()}  # PNG keeps string attributes only
     md["manylights:exposure"] = str(exposure)
-    _write_image(str(path), to_srgb8(rgb, exposure), ("R", "G", "B"), md, oiio.UINT8)
+    write_image(str(path), to_srgb8(rgb, exposure), ("R", "G", "B"), md, oiio.UINT8)
 
 
 def _jsonable(v):

@@ -106,10 +106,8 @@ def test_other_commands(work, args, message):
     assert written(work) == []
 
 
-@pytest.mark.xfail(strict=True, reason="cli.py accepts --exposure nan/inf and writes a PNG of "
-                                       "undefined pixels (np.clip keeps NaN; the uint8 cast of "
-                                       "NaN is undefined) with exit 0")
 def test_non_finite_exposure(work):
+    """A NaN exposure would write a PNG of undefined pixels (np.clip keeps NaN)."""
     line = one_line_error(run("render", "scene.xml", "-q", "--spp", "1", "--exposure", "nan",
                               cwd=work))
     assert "exposure" in line

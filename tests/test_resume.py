@@ -1,7 +1,6 @@
 """No lost work: an interrupted render writes what it has (marked partial) with its float64
 accumulators, and `render --resume` finishes it bit for bit as an uninterrupted render."""
 
-import os
 import signal
 import subprocess
 import sys

@@ -226,7 +226,7 @@ def test_obj_errors_name_the_line(tmp_path, text, line):
 def write_ply(path, fmt, verts, faces, count="uchar", index="int", name="vertex_indices",
               extra=True):
     """A PLY with double x, y, z (plus a float nx and a face uchar flag when `extra`)."""
-    head = [f"ply", f"format {fmt} 1.0", "comment made by a test",
+    head = ["ply", f"format {fmt} 1.0", "comment made by a test",
             f"element vertex {len(verts)}", "property double x", "property double y",
             "property double z"] + (["property float nx"] if extra else []) + [
             f"element face {len(faces)}", f"property list {count} {index} {name}"] + (
