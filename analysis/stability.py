@@ -236,6 +236,7 @@ class Row:
     seconds: float
     mean: float
     notes: list = field(default_factory=list)
+    dropped: int = 0       # light samples dropped for an undefined or overflowing density
 
     def as_dict(self) -> dict:
         d = dict(self.__dict__)
@@ -312,7 +313,8 @@ def run_case(case: Case, estimators=None, quick: bool = False, width: int = 48,
         if case.must_be_zero and np.any(res.mean != 0):
             notes.append(f"image not 0: max {float(res.mean.max()):.3g}")
         row = Row(case.name, name, n_spp, int(res.metadata["nonfinite_samples"]), z, err,
-                  res.metadata["seconds"], float(res.mean.mean()), notes)
+                  res.metadata["seconds"], float(res.mean.mean()), notes,
+                  int(res.metadata["dropped_light_samples"]))
         rows.append(row)
         if log:
             log(f"{case.name:16s} {name:17s} spp {n_spp:3d}  nonfinite {row.nonfinite}  "
@@ -347,12 +349,13 @@ def markdown(study: dict) -> str:
            f"{study['alpha']}; the worst of the three channels). relMSE at the estimator's spp "
            f"against the `{REFERENCE}` render. Seconds: wall time of the render, program "
            f"build excluded. Total {study['seconds']:.1f} s.", "",
-           "| case | estimator | spp | non-finite | Z | relMSE | seconds | notes |",
-           "|---|---|---:|---:|---:|---:|---:|---|"]
+           "| case | estimator | spp | non-finite | dropped | Z | relMSE | seconds | notes |",
+           "|---|---|---:|---:|---:|---:|---:|---:|---|"]
     for r in study["rows"]:
         z = "—" if r["estimator"] == REFERENCE else (f"{r['z']:+.2f}" if r["z"] is not None else "inf")
         e = "—" if r["estimator"] == REFERENCE else (f"{r['relmse']:.3g}" if r["relmse"] is not None else "nan")
-        out.append(f"| {r['case']} | {r['estimator']} | {r['spp']} | {r['nonfinite']} | {z} | "
+        out.append(f"| {r['case']} | {r['estimator']} | {r['spp']} | {r['nonfinite']} | "
+                   f"{r['dropped']} | {z} | "
                    f"{e} | {r['seconds']:.2f} | {'; '.join(r['notes'])} |")
     out += ["", "Cases:", ""] + [f"- `{k}`: {v}" for k, v in study["cases"].items()]
     out += ["", "Failures: " + (", ".join(study["failures"]) if study["failures"] else "none"), ""]

@@ -1,5 +1,5 @@
 /* The estimator contract. Every estimator file defines
- *   estimate_direct(s, sp, rng, shadow_rays): an unbiased estimate of the light arriving
+ *   estimate_direct(s, sp, rng, counters): an unbiased estimate of the light arriving
  *       directly at sp and reflected towards sp->wo (one shadow ray, except `all`);
  *   nee_light_pmf(s, sp, light): the probability that estimate_direct picks `light` at sp,
  *       which the BSDF side of MIS needs.
@@ -9,7 +9,7 @@
  *   light_sampler_pmf(s, sp, light) for any light, equal to the pmf sample returns;
  * and estimators/select_one.cl turns it into estimate_direct. */
 
-float3 estimate_direct(const Scene *s, const ShadingPoint *sp, Rng *rng, uint *shadow_rays);
+float3 estimate_direct(const Scene *s, const ShadingPoint *sp, Rng *rng, Counters *counters);
 float nee_light_pmf(const Scene *s, const ShadingPoint *sp, int light);
 #ifdef ESTIMATOR_SELECTS_ONE
 LightChoice light_sampler_sample(const Scene *s, const ShadingPoint *sp, float2 u);

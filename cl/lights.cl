@@ -9,26 +9,38 @@ typedef struct {
     float3 Li;     /* radiance arriving at x along wi (intensity / d^2 for a point light) */
     float pdf;     /* solid-angle density of wi; 0 means no usable sample */
     int delta;
+    int dropped;   /* why a sample that could have carried light has pdf 0: DROPPED_* */
 } LightSample;
+
+#define DROPPED_NONE 0
+#define DROPPED_ZERO_DISTANCE 1
+#define DROPPED_INFINITE_PDF 2
 
 inline LightSample sample_area_point(global const Light *L, float3 x, float3 y)
 {
     LightSample ls;
     ls.delta = 0;
     ls.pdf = 0.0f;
+    ls.dropped = DROPPED_NONE;
     ls.Li = (float3)(0.0f);
     float3 v = y - x;
     float d2 = dot(v, v);
     ls.dist = sqrt(d2);
+    ls.wi = (float3)(0.0f, 0.0f, 1.0f);
+    if (!(d2 > 0.0f)) {
+        ls.dropped = DROPPED_ZERO_DISTANCE;
+        return ls;
+    }
     ls.wi = v / ls.dist;
     float cos_l = -dot(vload3(0, L->n), ls.wi);
-    /* The light emits on its normal side only; a sample seen edge-on or from behind, or at
-     * distance 0, has no finite solid-angle density and carries nothing. */
-    if (!(cos_l > 0.0f) || !(d2 > 0.0f))
+    /* The light emits on its normal side only: from behind or edge-on it carries nothing. */
+    if (!(cos_l > 0.0f))
         return ls;
     float pdf = d2 / (L->area * cos_l);
-    if (!isfinite(pdf))
+    if (!isfinite(pdf)) {
+        ls.dropped = DROPPED_INFINITE_PDF;
         return ls;
+    }
     ls.pdf = pdf;
     ls.Li = vload3(0, L->emission);
     return ls;
@@ -52,6 +64,7 @@ LightSample sample_light(global const Light *L, float3 x, float2 u)
     LightSample ls;
     ls.pdf = 0.0f;
     ls.delta = 0;
+    ls.dropped = DROPPED_NONE;
     ls.Li = (float3)(0.0f);
     ls.dist = 0.0f;
     ls.wi = (float3)(0.0f, 0.0f, 1.0f);
@@ -59,20 +72,28 @@ LightSample sample_light(global const Light *L, float3 x, float2 u)
     if (type == LIGHT_POINT) {
         float3 v = p - x;
         float d2 = dot(v, v);
-        if (d2 > 0.0f) {
-            ls.dist = sqrt(d2);
-            ls.wi = v / ls.dist;
-            ls.Li = vload3(0, L->emission) / d2;
-            ls.pdf = isfinite(ls.Li.x + ls.Li.y + ls.Li.z) ? 1.0f : 0.0f;
-            ls.delta = 1;
+        ls.delta = 1;
+        if (!(d2 > 0.0f)) {
+            ls.dropped = DROPPED_ZERO_DISTANCE;
+            return ls;
         }
+        ls.dist = sqrt(d2);
+        ls.wi = v / ls.dist;
+        ls.Li = vload3(0, L->emission) / d2;
+        if (!isfinite(ls.Li.x + ls.Li.y + ls.Li.z)) {
+            ls.Li = (float3)(0.0f);
+            ls.dropped = DROPPED_INFINITE_PDF;
+            return ls;
+        }
+        ls.pdf = 1.0f;
     }
 #endif
     return ls;
 }
 
 /* Solid-angle density with which sample_light picks the point y (hit by a ray from x along
- * wi at distance dist) on area light L; 0 where L does not emit towards x. */
+ * wi at distance dist) on area light L; 0 where L does not emit towards x, and 0 where it
+ * overflows, as sample_light drops those samples (so the BSDF strategy alone covers them). */
 inline float area_light_pdf(global const Light *L, float3 wi, float dist)
 {
     float cos_l = -dot(vload3(0, L->n), wi);

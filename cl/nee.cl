@@ -19,7 +19,7 @@ inline float power_heuristic(float a, float b)
 }
 
 /* Is the segment from the shading point to a point at distance dist along wi free? */
-inline bool visible(const Scene *s, const ShadingPoint *sp, float3 wi, float dist, uint *shadow_rays)
+inline bool visible(const Scene *s, const ShadingPoint *sp, float3 wi, float dist, Counters *counters)
 {
     float eps = ray_epsilon(sp->p);
     Ray shadow;
@@ -30,17 +30,20 @@ inline bool visible(const Scene *s, const ShadingPoint *sp, float3 wi, float dis
     shadow.tmax = dist - 2.0f * eps;
     if (!(shadow.tmax > 0.0f))
         return false;
-    *shadow_rays += 1u;
+    counters->shadow_rays += 1u;
     return !occluded(s, shadow);
 }
 
 /* The unoccluded contribution f * Li * cos / pdf of one sample of `light`; sets *ls. */
 inline float3 light_sample_value(const Scene *s, const ShadingPoint *sp, int light, float2 u,
-                                 LightSample *ls)
+                                 LightSample *ls, Counters *counters)
 {
     *ls = sample_light(&s->lights[light], sp->p, u);
-    if (!(ls->pdf > 0.0f))
+    if (!(ls->pdf > 0.0f)) {
+        counters->dropped_zero_distance += ls->dropped == DROPPED_ZERO_DISTANCE;
+        counters->dropped_infinite_pdf += ls->dropped == DROPPED_INFINITE_PDF;
         return (float3)(0.0f);
+    }
     float cos_s = dot(sp->n, ls->wi);
     if (!(cos_s > 0.0f))
         return (float3)(0.0f);
@@ -50,13 +53,13 @@ inline float3 light_sample_value(const Scene *s, const ShadingPoint *sp, int lig
 /* One light sample of `light`, chosen with probability `pmf`, divided by it, with its MIS
  * weight against BSDF sampling when MIS is compiled in. */
 float3 direct_from_light(const Scene *s, const ShadingPoint *sp, int light, float pmf, float2 u,
-                         uint *shadow_rays)
+                         Counters *counters)
 {
     LightSample ls;
-    float3 value = light_sample_value(s, sp, light, u, &ls);
+    float3 value = light_sample_value(s, sp, light, u, &ls, counters);
     if (!(value.x > 0.0f || value.y > 0.0f || value.z > 0.0f))
         return (float3)(0.0f);
-    if (!visible(s, sp, ls.wi, ls.dist, shadow_rays))
+    if (!visible(s, sp, ls.wi, ls.dist, counters))
         return (float3)(0.0f);
     float w = 1.0f;
 #ifdef MIS
@@ -94,11 +97,11 @@ inline float bsdf_hit_weight(const Scene *s, const ShadingPoint *from, int light
 }
 
 /* Next-event estimation at a vertex: SHADOW_RAYS estimates of the chosen estimator, averaged. */
-inline float3 next_event(const Scene *s, const ShadingPoint *sp, Rng *rng, uint *shadow_rays)
+inline float3 next_event(const Scene *s, const ShadingPoint *sp, Rng *rng, Counters *counters)
 {
     float3 sum = (float3)(0.0f);
     for (int k = 0; k < SHADOW_RAYS; ++k)
-        sum += estimate_direct(s, sp, rng, shadow_rays);
+        sum += estimate_direct(s, sp, rng, counters);
     return sum * (1.0f / (float)SHADOW_RAYS);
 }
 

@@ -10,7 +10,7 @@ kernel void render_pass(global const float *tri_verts, global const int *tri_mat
                         int num_triangles, int num_lights, global const Camera *camera,
                         global const uint *pixels, uint item0, uint num_items,
                         uint num_pixels, uint seed, uint sample0,
-                        uint num_samples, global float *out, global uint *shadow_ray_count)
+                        uint num_samples, global float *out, global uint *counters_out)
 {
     uint gid = get_global_id(0);
     if (gid >= num_items)
@@ -33,13 +33,15 @@ kernel void render_pass(global const float *tri_verts, global const int *tri_mat
     uint pixel = pixels[i];
     uint px = pixel % (uint)camera->width;
     uint py = pixel / (uint)camera->width;
-    uint rays = 0u;
+    Counters counters = {0u, 0u, 0u};
     for (uint k = 0u; k < num_samples; ++k) {
         Rng rng = rng_init(seed, RNG_STREAM_RENDER, pixel, sample0 + k);
         float2 jitter = rng_next2(&rng);
         Ray ray = camera_ray(camera, (float)px + jitter.x, (float)py + jitter.y);
-        float3 L = radiance(&s, ray, &rng, &rays);
+        float3 L = radiance(&s, ray, &rng, &counters);
         vstore3(L, (size_t)k * num_pixels + i, out);
     }
-    shadow_ray_count[i] = rays;
+    counters_out[COUNTERS_PER_ITEM * i] = counters.shadow_rays;
+    counters_out[COUNTERS_PER_ITEM * i + 1] = counters.dropped_zero_distance;
+    counters_out[COUNTERS_PER_ITEM * i + 2] = counters.dropped_infinite_pdf;
 }

@@ -104,6 +104,17 @@ typedef struct {
     float tmax;
 } Ray;
 
+/* What one work-item counts: shadow rays sent, and light samples dropped because their
+ * solid-angle density does not exist (distance 0) or overflows float32 (a light seen exactly
+ * edge-on, a tiny light): a dropped sample contributes 0 instead of Inf or NaN. */
+typedef struct {
+    uint shadow_rays;
+    uint dropped_zero_distance;
+    uint dropped_infinite_pdf;
+} Counters;
+
+#define COUNTERS_PER_ITEM 3
+
 typedef struct {
     float t;
     int tri;         /* NO_HIT when nothing was hit */

@@ -16,6 +16,8 @@ import struct
 import numpy as np
 
 from .errors import SceneError
+from .memory import (OBJ_BYTES_PER_FILE_BYTE, PLY_ASCII_BYTES_PER_VALUE, PLY_BYTES_PER_FACE,
+                     PLY_BYTES_PER_VERTEX, check_load_fits)
 
 
 def _fan(counts: np.ndarray, flat: np.ndarray) -> np.ndarray:
@@ -37,6 +39,10 @@ def load_obj(path) -> np.ndarray:
     `i/t/n`, 1-based, negative ones relative to the vertices read so far)."""
     path = os.fspath(path)
     with open(path, "rb") as f:
+        # The file's size bounds what it can hold: refuse one too big to load here.
+        size = os.fstat(f.fileno()).st_size
+        check_load_fits(OBJ_BYTES_PER_FILE_BYTE * size, path,
+                        f"OBJ file of {size} bytes")
         text = f.read().decode("utf-8", errors="replace")
     verts: list[tuple[float, float, float]] = []
     counts: list[int] = []
@@ -290,6 +296,22 @@ def _ascii_element(values: np.ndarray, pos: int, el: _Element, path: str):
     return cols, q
 
 
+_PLY_HEADER_CHUNK = 1 << 16
+
+
+def _check_ply_counts(elements: list[_Element], ascii_body: bool, size: int, path: str):
+    """Refuse a header whose vertex and face counts need more host memory than this
+    machine has, before any of the body is read."""
+    n_vert = sum(el.count for el in elements if el.name == "vertex")
+    n_face = sum(el.count for el in elements if el.name == "face")
+    need = size + PLY_BYTES_PER_VERTEX * n_vert + PLY_BYTES_PER_FACE * n_face
+    if ascii_body:
+        need += PLY_ASCII_BYTES_PER_VALUE * (3 * n_vert + 4 * n_face)
+    el = max(elements, key=lambda e: e.count, default=None)
+    check_load_fits(need, path, f"PLY header declares {n_vert} vertices and {n_face} faces",
+                    el.line if el is not None else None)
+
+
 def load_ply(path) -> np.ndarray:
     """The triangles of a PLY file (ascii, binary_little_endian or binary_big_endian):
     element `vertex` with x, y, z of any numeric type, element `face` with a list
@@ -297,9 +319,14 @@ def load_ply(path) -> np.ndarray:
     read past and ignored."""
     path = os.fspath(path)
     with open(path, "rb") as f:
-        data = f.read()
-    fmt, elements, pos = _ply_header(data, path)
-    endian = _PLY_FORMATS[fmt]
+        # Read the header first and check the counts it declares before the body.
+        data = f.read(_PLY_HEADER_CHUNK)
+        if _END_HEADER.search(data) is None:
+            data += f.read()
+        fmt, elements, pos = _ply_header(data, path)
+        endian = _PLY_FORMATS[fmt]
+        _check_ply_counts(elements, endian is None, os.fstat(f.fileno()).st_size, path)
+        data += f.read()
     if endian is None:
         try:
             body = np.array(data[pos:].split(), dtype=np.float64)

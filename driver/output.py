@@ -21,7 +21,8 @@ EXR_CHANNELS = ("R", "G", "B", "variance.R", "variance.G", "variance.B", "sample
 # Run-record fields stored as EXR attributes, prefixed "manylights:".
 EXR_FIELDS = ("scene", "estimator", "integrator", "spp", "spp_requested", "seed", "seconds",
               "kernel_seconds", "device", "version", "partial", "defines", "nonfinite_samples",
-              "shadow_rays", "pass_size")
+              "shadow_rays", "pass_size", "dropped_light_samples", "dropped_zero_distance",
+              "dropped_infinite_pdf")
 
 
 @contextmanager

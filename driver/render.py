@@ -31,11 +31,17 @@ LOCAL_SIZE = 64
 SAMPLES_PER_PASS = 1 << 20
 
 
+# Per work-item counters the kernel writes (cl/types.cl, struct Counters), in order.
+COUNTERS = ("shadow_rays", "dropped_zero_distance", "dropped_infinite_pdf")
+
+
 @dataclass
 class PassResult:
     samples: np.ndarray     # (k, P, 3) float32, sample-major
     shadow_rays: int
     kernel_seconds: float
+    # Light samples dropped (contributing 0) because their density is undefined or overflows.
+    dropped: dict = field(default_factory=dict)
 
 
 # Scratch memory one pass may use for contribution-cdf's per-work-item CDFs.
@@ -182,9 +188,9 @@ class Renderer:
             raise ManylightsError("seed and sample indices must fit in 32 bits")
         pix_buf, n = self._pixels_buffer(pixels)
         out = np.empty((count, n, 3), np.float32)
-        rays = np.empty(n, np.uint32)
+        counters = np.empty((n, len(COUNTERS)), np.uint32)
         out_buf = cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY, out.nbytes)
-        rays_buf = cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY, rays.nbytes)
+        counters_buf = cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY, counters.nbytes)
         b = self.buffers
         events = []
         for item0 in range(0, n, self.max_items):
@@ -194,15 +200,17 @@ class Renderer:
                 b["lights"], b["alias"], b["tree"], b["tree_trails"], b["cdf_scratch"],
                 np.int32(self.scene.num_triangles), np.int32(len(self.scene.lights)),
                 b["camera"], pix_buf, np.uint32(item0), np.uint32(items), np.uint32(n),
-                np.uint32(seed), np.uint32(sample0), np.uint32(count), out_buf, rays_buf)
+                np.uint32(seed), np.uint32(sample0), np.uint32(count), out_buf, counters_buf)
             global_size = ((items + LOCAL_SIZE - 1) // LOCAL_SIZE) * LOCAL_SIZE
             events.append(cl.enqueue_nd_range_kernel(self.queue, self.kernel, (global_size,),
                                                      (LOCAL_SIZE,)))
         cl.enqueue_copy(self.queue, out, out_buf, wait_for=events)
-        cl.enqueue_copy(self.queue, rays, rays_buf, wait_for=events)
+        cl.enqueue_copy(self.queue, counters, counters_buf, wait_for=events)
         self.queue.finish()
         kernel_seconds = sum((ev.profile.end - ev.profile.start) * 1e-9 for ev in events)
-        return PassResult(out, int(rays.sum(dtype=np.int64)), kernel_seconds)
+        totals = counters.sum(axis=0, dtype=np.int64)
+        return PassResult(out, int(totals[0]), kernel_seconds,
+                          {name: int(v) for name, v in zip(COUNTERS[1:], totals[1:])})
 
 
 @dataclass
@@ -251,6 +259,7 @@ def render(scene: Scene, options: RenderOptions | str = "uniform", spp: int | No
     bar = Progress(spp, enabled=progress)
     kernel_seconds = 0.0
     shadow_rays = 0
+    dropped = dict.fromkeys(COUNTERS[1:], 0)
     done = int(start_sample)
     partial = False
     while done < spp:
@@ -259,6 +268,8 @@ def render(scene: Scene, options: RenderOptions | str = "uniform", spp: int | No
         acc.add(res.samples)
         kernel_seconds += res.kernel_seconds
         shadow_rays += res.shadow_rays
+        for name, v in res.dropped.items():
+            dropped[name] += v
         done += count
         elapsed = time.perf_counter() - wall0
         bar.update(done, done * r.num_pixels / max(elapsed, 1e-9))
@@ -291,6 +302,8 @@ def render(scene: Scene, options: RenderOptions | str = "uniform", spp: int | No
         "shadow_rays": shadow_rays,
         "shadow_rays_per_second": shadow_rays / wall if wall > 0 else 0.0,
         "nonfinite_samples": acc.nonfinite,
+        "dropped_light_samples": sum(dropped.values()),
+        **dropped,
         "device": str(r.device_info),
         "device_version": r.device_info.version,
         "defines": " ".join(r.spec.options),

@@ -15,7 +15,8 @@ from clprograms import build_test_program
 
 KERNEL = """
 kernel void sample(global const Light *lights, float3 x, uint seed,
-                   global float *y_out, global float *pdf_out, global float *li_out)
+                   global float *y_out, global float *pdf_out, global float *li_out,
+                   global int *dropped_out)
 {
     uint i = get_global_id(0);
     Rng r = rng_init(seed, 1u, i, 0u);
@@ -23,6 +24,7 @@ kernel void sample(global const Light *lights, float3 x, uint seed,
     vstore3(x + ls.wi * ls.dist, i, y_out);
     pdf_out[i] = ls.pdf;
     vstore3(ls.Li, i, li_out);
+    dropped_out[i] = ls.dropped;
 }
 """
 DEFINES = ("HAVE_LIGHT_PARALLELOGRAM", "HAVE_LIGHT_TRIANGLE", "HAVE_LIGHT_POINT")
@@ -37,11 +39,13 @@ def _sample(ctx, lights, x, n, seed=3):
     y = np.empty((n, 3), np.float32)
     pdf = np.empty(n, np.float32)
     li = np.empty((n, 3), np.float32)
-    bufs = [cl.Buffer(ctx, cl.mem_flags.WRITE_ONLY, a.nbytes) for a in (y, pdf, li)]
+    dropped = np.empty(n, np.int32)
+    bufs = [cl.Buffer(ctx, cl.mem_flags.WRITE_ONLY, a.nbytes) for a in (y, pdf, li, dropped)]
     x4 = np.array([*x, 0], np.float32).view(cl.cltypes.float3)[0]
     prg.sample(queue, (n,), None, lbuf, x4, np.uint32(seed), *bufs)
-    for a, b in zip((y, pdf, li), bufs):
+    for a, b in zip((y, pdf, li, dropped), bufs):
         cl.enqueue_copy(queue, a, b)
+    _sample.dropped = dropped
     return y.astype(np.float64), pdf.astype(np.float64), li.astype(np.float64)
 
 
@@ -132,3 +136,17 @@ def test_point_light_is_a_delta_with_inverse_square(ctx_factory):
     np.testing.assert_allclose(y, np.broadcast_to([0, 2, 0], y.shape), atol=1e-6)
     np.testing.assert_allclose(pdf, 1.0)
     np.testing.assert_allclose(li, np.broadcast_to([1.0, 2.0, 3.0], li.shape), rtol=1e-6)
+
+
+def test_samples_without_a_finite_density_are_dropped_with_a_reason(ctx_factory):
+    """A point light at the shading point (distance 0) and a light of area 1e-40 (its
+    solid-angle density overflows float32) give pdf 0, no radiance, no NaN, and the reason
+    the render counts (DROPPED_ZERO_DISTANCE = 1, DROPPED_INFINITE_PDF = 2)."""
+    ctx = ctx_factory()
+    point = _light(LIGHT_POINT, (0.5, 0.5, 0.5), (0, 0, 0), (0, 0, 0))
+    y, pdf, li = _sample(ctx, point, np.array([0.5, 0.5, 0.5]), 64)
+    assert np.all(pdf == 0) and np.all(li == 0) and np.all(_sample.dropped == 1)
+    tiny = _light(LIGHT_PARALLELOGRAM, (0.0, 1.0, 0.0), (1e-20, 0.0, 0.0), (0.0, 0.0, 1e-20))
+    y, pdf, li = _sample(ctx, tiny, np.array([0.0, 0.0, 0.0]), 64)
+    assert np.all(pdf == 0) and np.all(li == 0) and np.all(_sample.dropped == 2)
+    assert np.isfinite(y).all()

@@ -6,10 +6,10 @@ float nee_light_pmf(const Scene *s, const ShadingPoint *sp, int light)
     return 1.0f;
 }
 
-float3 estimate_direct(const Scene *s, const ShadingPoint *sp, Rng *rng, uint *shadow_rays)
+float3 estimate_direct(const Scene *s, const ShadingPoint *sp, Rng *rng, Counters *counters)
 {
     float3 sum = (float3)(0.0f);
     for (int l = 0; l < s->num_lights; ++l)
-        sum += direct_from_light(s, sp, l, 1.0f, rng_next2(rng), shadow_rays);
+        sum += direct_from_light(s, sp, l, 1.0f, rng_next2(rng), counters);
     return sum;
 }

@@ -12,7 +12,7 @@ float nee_light_pmf(const Scene *s, const ShadingPoint *sp, int light)
     return 0.0f;  /* unused: the host compiles RIS without MIS */
 }
 
-float3 estimate_direct(const Scene *s, const ShadingPoint *sp, Rng *rng, uint *shadow_rays)
+float3 estimate_direct(const Scene *s, const ShadingPoint *sp, Rng *rng, Counters *counters)
 {
     float wsum = 0.0f;
     float3 kept_value = (float3)(0.0f);
@@ -26,7 +26,7 @@ float3 estimate_direct(const Scene *s, const ShadingPoint *sp, Rng *rng, uint *s
         if (c.light == NO_LIGHT || !(c.pmf > 0.0f))
             continue;
         LightSample ls;
-        float3 value = light_sample_value(s, sp, c.light, u_point, &ls);
+        float3 value = light_sample_value(s, sp, c.light, u_point, &ls, counters);
         float w = luminance(value) / c.pmf;
         if (!(w > 0.0f))
             continue;
@@ -39,7 +39,7 @@ float3 estimate_direct(const Scene *s, const ShadingPoint *sp, Rng *rng, uint *s
     }
     if (!(wsum > 0.0f))
         return (float3)(0.0f);
-    if (!visible(s, sp, kept_wi, kept_dist, shadow_rays))
+    if (!visible(s, sp, kept_wi, kept_dist, counters))
         return (float3)(0.0f);
     /* g / p_hat = g / lum(g) = value / lum(value): the pdf cancels. */
     return kept_value * (wsum / ((float)RIS_CANDIDATES * luminance(kept_value)));

@@ -7,12 +7,12 @@ float nee_light_pmf(const Scene *s, const ShadingPoint *sp, int light)
     return light_sampler_pmf(s, sp, light);
 }
 
-float3 estimate_direct(const Scene *s, const ShadingPoint *sp, Rng *rng, uint *shadow_rays)
+float3 estimate_direct(const Scene *s, const ShadingPoint *sp, Rng *rng, Counters *counters)
 {
     float2 u_choice = rng_next2(rng);
     float2 u_light = rng_next2(rng);
     LightChoice c = light_sampler_sample(s, sp, u_choice);
     if (c.light == NO_LIGHT || !(c.pmf > 0.0f))
         return (float3)(0.0f);
-    return direct_from_light(s, sp, c.light, c.pmf, u_light, shadow_rays);
+    return direct_from_light(s, sp, c.light, c.pmf, u_light, counters);
 }

@@ -1,7 +1,7 @@
 /* direct: emission seen from the camera plus direct light at the first hit: next-event
  * estimation with the chosen estimator and, with MIS, one BSDF sample weighted against it. */
 
-float3 radiance(const Scene *s, Ray ray, Rng *rng, uint *shadow_rays)
+float3 radiance(const Scene *s, Ray ray, Rng *rng, Counters *counters)
 {
     Hit h = intersect_closest(s, ray);
     if (h.tri == NO_HIT)
@@ -14,7 +14,7 @@ float3 radiance(const Scene *s, Ray ray, Rng *rng, uint *shadow_rays)
     ShadingPoint sp;
     if (!shading_point(s, ray, h, &sp))
         return L;
-    L += next_event(s, &sp, rng, shadow_rays);
+    L += next_event(s, &sp, rng, counters);
 #ifdef MIS
     float pdf;
     float3 wi = sample_lambert(&sp, rng_next2(rng), &pdf);

@@ -3,7 +3,7 @@
  * MAX_DEPTH follows Mitsuba: the longest path has MAX_DEPTH segments (-1: unbounded;
  * 1: emitters seen directly; 2: direct light only). */
 
-float3 radiance(const Scene *s, Ray ray, Rng *rng, uint *shadow_rays)
+float3 radiance(const Scene *s, Ray ray, Rng *rng, Counters *counters)
 {
     float3 L = (float3)(0.0f);
     float3 beta = (float3)(1.0f);
@@ -33,7 +33,7 @@ float3 radiance(const Scene *s, Ray ray, Rng *rng, uint *shadow_rays)
         ShadingPoint sp;
         if (!shading_point(s, ray, h, &sp))
             break;
-        L += beta * next_event(s, &sp, rng, shadow_rays);
+        L += beta * next_event(s, &sp, rng, counters);
 #ifndef MIS
         if (MAX_DEPTH >= 0 && depth + 1 >= MAX_DEPTH)
             break;  /* the next vertex could only add emission, which MIS-off ignores */
