@@ -17,6 +17,7 @@ Hit intersect_closest(const Scene *s, Ray ray)
     if (s->num_triangles == 0)
         return hit;
     float3 inv_d = safe_inverse(ray.d);
+    RayShear shear = ray_shear(ray.d);
     int stack[BVH_STACK_SIZE];
     int sp = 0;
     int node = 0;
@@ -28,7 +29,7 @@ Hit intersect_closest(const Scene *s, Ray ray)
         if (nd->count > 0) {
             for (int i = nd->first; i < nd->first + nd->count; ++i) {
                 float b1, b2;
-                float t = intersect_triangle(ray.o, ray.d, tri_vertex(s->tri_verts, i, 0),
+                float t = intersect_triangle(ray.o, &shear, tri_vertex(s->tri_verts, i, 0),
                                              tri_vertex(s->tri_verts, i, 1),
                                              tri_vertex(s->tri_verts, i, 2), ray.tmin, hit.t,
                                              &b1, &b2);
@@ -72,6 +73,7 @@ bool occluded(const Scene *s, Ray ray)
     if (s->num_triangles == 0)
         return false;
     float3 inv_d = safe_inverse(ray.d);
+    RayShear shear = ray_shear(ray.d);
     int stack[BVH_STACK_SIZE];
     int sp = 0;
     stack[sp++] = 0;
@@ -82,7 +84,7 @@ bool occluded(const Scene *s, Ray ray)
         if (nd->count > 0) {
             for (int i = nd->first; i < nd->first + nd->count; ++i) {
                 float b1, b2;
-                if (intersect_triangle(ray.o, ray.d, tri_vertex(s->tri_verts, i, 0),
+                if (intersect_triangle(ray.o, &shear, tri_vertex(s->tri_verts, i, 0),
                                        tri_vertex(s->tri_verts, i, 1), tri_vertex(s->tri_verts, i, 2),
                                        ray.tmin, ray.tmax, &b1, &b2) > 0.0f)
                     return true;

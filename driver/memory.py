@@ -18,7 +18,7 @@ from __future__ import annotations
 import os
 from contextlib import contextmanager
 
-from .errors import ManylightsError
+from .errors import ManylightsError, SceneError
 
 GiB = float(1 << 30)
 
@@ -126,17 +126,19 @@ def check_scene_fits(num_triangles: int, num_lights: int, structures=("alias", "
     return est
 
 
-def pass_bytes(count: int, num_pixels: int) -> int:
-    """Bytes of one pass's output: count x pixels x 3 float32 samples + a uint32 ray count
-    per pixel."""
-    return int(count) * int(num_pixels) * 12 + int(num_pixels) * 4
+def pass_bytes(count: int, num_pixels: int, per_pixel_bytes: int = 4) -> int:
+    """Bytes of one pass's output: count x pixels x 3 float32 samples + `per_pixel_bytes`
+    of counters (shadow rays, ...) a pixel."""
+    return int(count) * int(num_pixels) * 12 + int(num_pixels) * int(per_pixel_bytes)
 
 
-def check_pass_fits(count: int, num_pixels: int, device, host_bytes: int | None = None) -> int:
+def check_pass_fits(count: int, num_pixels: int, device, host_bytes: int | None = None,
+                    per_pixel_bytes: int = 4) -> int:
     """Raise ManylightsError if a pass of `count` samples of `num_pixels` pixels cannot have
-    its output buffer on the device (or its host copy). Returns the bytes."""
+    its output buffer on the device (`device`: a pyopencl Device or Context; None skips
+    that check) or its host copy in this machine's memory. Returns the bytes."""
     out = int(count) * int(num_pixels) * 12
-    need = pass_bytes(count, num_pixels)
+    need = pass_bytes(count, num_pixels, per_pixel_bytes)
     per_sample = max(int(num_pixels) * 12, 1)
     limits = _device_limits(device)
     if limits is not None:
@@ -160,7 +162,6 @@ def check_load_fits(need: int, path, what: str, line: int | None = None,
                     host_bytes: int | None = None) -> None:
     """Raise SceneError (located at `path`, `line`) if loading a mesh needs about `need`
     bytes, more than this machine has; `what` says where the number comes from."""
-    from .errors import SceneError
     host = host_memory_bytes() if host_bytes is None else host_bytes
     if host is not None and need > host:
         raise SceneError(f"{what}: loading it needs about {gib(need)} GiB of host memory; "

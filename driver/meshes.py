@@ -321,7 +321,8 @@ def load_ply(path) -> np.ndarray:
     with open(path, "rb") as f:
         # Read the header first and check the counts it declares before the body.
         data = f.read(_PLY_HEADER_CHUNK)
-        if _END_HEADER.search(data) is None:
+        end = _END_HEADER.search(data)
+        if end is None or end.end() >= len(data):   # (the chunk may cut 'end_header\r\n')
             data += f.read()
         fmt, elements, pos = _ply_header(data, path)
         endian = _PLY_FORMATS[fmt]

@@ -79,7 +79,7 @@ def test_check_pass_fits():
     dev = get_context()[0].devices[0]
     with pytest.raises(ManylightsError, match="--pass-size") as e:
         memory.check_pass_fits(1 << 20, 1 << 20, dev)
-    assert "12 GiB" not in str(e.value) and "GiB output buffer" in str(e.value)
+    assert "12288 GiB output buffer" in str(e.value) and "device has" in str(e.value)
     assert memory.check_pass_fits(4, 256 * 256, dev) == 4 * 256 * 256 * 12 + 256 * 256 * 4
 
 
@@ -111,6 +111,21 @@ def test_obj_file_size_bounds_it(tmp_path, monkeypatch):
     with pytest.raises(SceneError, match=r"m\.obj: OBJ file of 32 bytes: loading it needs "
                                          r"about .* GiB of host memory"):
         meshes.load_obj(p)
+
+
+@pytest.mark.parametrize("cut", [0, 1, 2])
+def test_ply_header_cut_at_the_chunk_boundary(tmp_path, monkeypatch, cut):
+    """A header that ends where the first read does is still read whole."""
+    hdr = (b"ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\n"
+           b"property float y\nproperty float z\nelement face 1\n"
+           b"property list uchar int vertex_indices\nend_header\r\n")
+    body = np.array([0, 0, 0, 1, 0, 0, 0, 1, 0], "<f4").tobytes() + b"\x03" + \
+        np.array([0, 1, 2], "<i4").tobytes()
+    p = tmp_path / "m.ply"
+    p.write_bytes(hdr + body)
+    monkeypatch.setattr(meshes, "_PLY_HEADER_CHUNK", len(hdr) - cut)
+    tris = meshes.load_ply(p)
+    assert np.array_equal(tris, [[[0, 0, 0], [1, 0, 0], [0, 1, 0]]])
 
 
 def test_cli_refuses_a_ply_claiming_1e12_faces(tmp_path):

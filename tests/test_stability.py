@@ -116,7 +116,7 @@ def test_tiny_lights_contribution_unbiased():
 # --occluded 1), yet `all` lit pixel (row 15, col 14) of a 24x18 film to 2.4e-7 at 16 spp,
 # seed 1: a shadow ray leaked through a closed box (about 1 in 10^6 rays; `all` sends 100 per
 # sample, the selecting estimators 1; the full study's 48x36 film shows it with uniform too,
-# 2.3e-5)
+# 2.3e-5). Fixed by watertight ray-triangle intersection (cl/geometry.cl).
 def test_all_occluded_image_is_exactly_zero_with_all():
     scene = st.case_all_occluded(W, H, 4, True)
     r = render(scene, "all", spp=16, seed=1)
