@@ -21,6 +21,7 @@ from .bvh import BVH_NODE_DTYPE, build_bvh
 from .device import get_context
 from .errors import ManylightsError
 from .kernels import build, render_program_spec
+from .memory import check_pass_fits, check_scene_fits, device_memory_errors
 from .options import RenderOptions
 from .progress import Progress
 from .scene import Scene
@@ -60,6 +61,7 @@ def light_structures(scene: Scene, names) -> dict[str, np.ndarray]:
     return out
 
 
+@device_memory_errors("uploading the scene")
 def _upload(ctx, a: np.ndarray):
     import pyopencl as cl
     a = np.ascontiguousarray(a)
@@ -76,6 +78,7 @@ class DeviceScene:
     def __init__(self, scene: Scene, device: str | None = None):
         self.scene = scene
         self.ctx, self.queue, self.device_info = get_context(device)
+        check_scene_fits(scene.num_triangles, len(scene.lights), (), self.ctx)
         t0 = time.perf_counter()
         self.bvh = build_bvh(scene.triangles)
         self.bvh_seconds = time.perf_counter() - t0
@@ -104,6 +107,9 @@ class DeviceScene:
         missing = [n for n in names if n not in self.buffers]
         if not missing:
             return
+        check_scene_fits(self.scene.num_triangles, len(self.scene.lights),
+                         [n for n in ("alias", "tree") if n in missing or n in self.buffers],
+                         self.ctx)
         t0 = time.perf_counter()
         for k, a in light_structures(self.scene, missing).items():
             self.buffers[k] = _upload(self.ctx, a)
@@ -142,8 +148,9 @@ class Renderer:
         if self.spec.has("CDF_SCRATCH"):
             per_item = 4 * n_lights
             self.max_items = max(LOCAL_SIZE, (CDF_SCRATCH_BYTES // per_item) // LOCAL_SIZE * LOCAL_SIZE)
-            self.buffers["cdf_scratch"] = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE,
-                                                    self.max_items * per_item)
+            with device_memory_errors("allocating contribution-cdf's scratch"):
+                self.buffers["cdf_scratch"] = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE,
+                                                        self.max_items * per_item)
         else:
             self.max_items = 1 << 30
             self.buffers["cdf_scratch"] = ds.structure("none")
@@ -178,6 +185,7 @@ class Renderer:
                 hostbuf=np.ascontiguousarray(pixels, np.uint32)))
         return self._pixel_buffers[key][1], pixels.shape[0]
 
+    @device_memory_errors("rendering a pass")
     def run_pass(self, seed: int, sample0: int, count: int,
                  pixels: np.ndarray | None = None) -> PassResult:
         """Samples sample0 .. sample0 + count - 1 of each pixel in `pixels` (default: all)."""
@@ -187,6 +195,7 @@ class Renderer:
         if not (0 <= sample0 and sample0 + count <= 2**32 and 0 <= seed < 2**32):
             raise ManylightsError("seed and sample indices must fit in 32 bits")
         pix_buf, n = self._pixels_buffer(pixels)
+        check_pass_fits(count, n, self.ctx, per_pixel_bytes=4 * len(COUNTERS))
         out = np.empty((count, n, 3), np.float32)
         counters = np.empty((n, len(COUNTERS)), np.uint32)
         out_buf = cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY, out.nbytes)

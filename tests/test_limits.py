@@ -170,3 +170,34 @@ def test_device_memory_errors_passes_others_through():
         assert e.value is exc
     with memory.device_memory_errors("nothing"):
         pass
+
+
+# --- the checks are wired into rendering -------------------------------------------------
+
+def test_device_out_of_memory_while_uploading_is_a_clear_error(monkeypatch):
+    import pyopencl as cl
+
+    import manylights.render as R
+
+    def no_memory(*args, **kwargs):
+        raise cl.MemoryError("clCreateBuffer failed: MEM_OBJECT_ALLOCATION_FAILURE")
+
+    monkeypatch.setattr(cl, "Buffer", no_memory)
+    with pytest.raises(ManylightsError, match="out of device memory while uploading the scene"):
+        R.DeviceScene(random_scene(100, 10))
+
+
+def test_an_oversized_pass_is_refused_before_allocating():
+    import manylights.render as R
+    r = R.Renderer(random_scene(1000, 10), "uniform")
+    with pytest.raises(ManylightsError, match="--pass-size"):
+        r.run_pass(0, 0, 1 << 26)
+    assert r.run_pass(0, 0, 2).samples.shape == (2, r.num_pixels, 3)
+
+
+def test_a_scene_too_big_for_the_device_is_refused_before_the_bvh(monkeypatch):
+    import manylights.render as R
+    s = random_scene(100, 10)
+    monkeypatch.setattr(type(s), "num_triangles", property(lambda self: 10**10))
+    with pytest.raises(ManylightsError, match="GiB of device memory"):
+        R.DeviceScene(s)
