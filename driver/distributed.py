@@ -43,7 +43,6 @@ import threading
 import time
 from types import SimpleNamespace
 
-from . import __version__
 from .accumulate import Accumulator
 from .errors import ManylightsError
 from .options import RenderOptions
@@ -189,8 +188,8 @@ def render_pass_task(scene_bytes: bytes, token: str, options: RenderOptions,
     res = r.run_pass(seed, sample0, count)
     return {
         "sample0": sample0, "count": count, "samples": res.samples,
-        "shadow_rays": res.shadow_rays, "kernel_seconds": res.kernel_seconds,
-        "task_seconds": time.perf_counter() - t0, "setup_seconds": setup,
+        "shadow_rays": res.shadow_rays, "dropped": res.dropped,
+        "kernel_seconds": res.kernel_seconds, "task_seconds": time.perf_counter() - t0, "setup_seconds": setup,
         "compile_seconds": r.compile_seconds, "bvh_seconds": r.bvh_seconds,
         "device": str(r.device_info), "device_version": r.device_info.version,
         "host": platform.node(), "pid": os.getpid(),
@@ -279,7 +278,7 @@ def render_distributed(scene, options: RenderOptions | str = "uniform", client=N
     'platform: name'). `on_pass(info)` is called on the client after each pass is merged.
     Resuming, as render(): `accumulator` holds samples 0 .. start_sample - 1 of every pixel.
     Returns a RenderResult equal bit for bit to render(scene, options, spp, seed)'s."""
-    from .render import RenderResult
+    from .render import RenderResult, run_record
     if client is None:
         if cluster is None:
             raise ManylightsError("render_distributed needs a client or a cluster")
@@ -341,6 +340,7 @@ def render_distributed(scene, options: RenderOptions | str = "uniform", client=N
     done = start_sample
     kernel_seconds = 0.0
     shadow_rays = 0
+    dropped: dict[str, int] = {}
     first = None
     workers_seen = set()
     resubmitted = 0
@@ -366,6 +366,8 @@ def render_distributed(scene, options: RenderOptions | str = "uniform", client=N
                 acc.add(out["samples"])
                 kernel_seconds += out["kernel_seconds"]
                 shadow_rays += out["shadow_rays"]
+                for name, v in out["dropped"].items():
+                    dropped[name] = dropped.get(name, 0) + v
                 done += out["count"]
                 first = first or out
                 workers_seen.add((out["host"], out["pid"]))
@@ -396,47 +398,22 @@ def render_distributed(scene, options: RenderOptions | str = "uniform", client=N
     partial = merged < len(passes)
     wall = time.perf_counter() - wall0
     bar.close()
-    samples_total = (done - start_sample) * w * h
     spec = stub.spec
-    meta = {
-        "scene": scene.path or "<memory>",
-        "estimator": stub.estimator.name,
-        "integrator": next(d[11:].lower() for d in spec.defines if d.startswith("INTEGRATOR_")),
-        "mis": spec.has("MIS"),
-        "options": options.as_dict(),
-        "notes": list(spec.notes),
-        "spp": done,
-        "spp_requested": spp,
-        "seed": seed,
-        "pass_size": k,
-        "partial": partial,
-        "resumed_at": start_sample,
-        "seconds": wall,
-        "wall_seconds": wall,
-        "kernel_seconds": kernel_seconds,
-        "compile_seconds": first["compile_seconds"] if first else 0.0,
-        "bvh_seconds": first["bvh_seconds"] if first else 0.0,
-        "samples_per_second": samples_total / wall if wall > 0 else 0.0,
-        "shadow_rays": shadow_rays,
-        "shadow_rays_per_second": shadow_rays / wall if wall > 0 else 0.0,
-        "nonfinite_samples": acc.nonfinite,
-        "device": first["device"] if first else "",
-        "device_version": first["device_version"] if first else "",
-        "defines": " ".join(spec.options),
-        "kernel_cache_key": spec.cache_key(),
-        "num_lights": len(scene.lights),
-        "num_triangles": scene.num_triangles,
-        "skipped_degenerate_triangles": scene.skipped_degenerate,
-        "width": w,
-        "height": h,
-        "version": __version__,
-        "host": platform.node(),
+    meta = run_record(scene, spec, options, spp_done=done, spp_requested=spp, seed=seed,
+                      pass_size=k, partial=partial, start_sample=start_sample, wall=wall,
+                      kernel_seconds=kernel_seconds,
+                      compile_seconds=first["compile_seconds"] if first else 0.0,
+                      bvh_seconds=first["bvh_seconds"] if first else 0.0,
+                      shadow_rays=shadow_rays, dropped=dropped, nonfinite=acc.nonfinite,
+                      device=first["device"] if first else "",
+                      device_version=first["device_version"] if first else "")
+    meta.update({
         "cluster": client.scheduler_info().get("address", ""),
         "cluster_workers": n_workers,
         "cluster_processes_used": len(workers_seen),
         "passes": merged,
         "passes_resubmitted": resubmitted,
-    }
+    })
     result = RenderResult(acc.mean().reshape(h, w, 3), acc.variance_of_mean().reshape(h, w, 3),
                           acc.count.reshape(h, w), meta)
     result.accumulator = acc  # for resuming a partial render, as render()'s result

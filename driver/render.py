@@ -286,37 +286,54 @@ def render(scene: Scene, options: RenderOptions | str = "uniform", spp: int | No
             partial = True
             break
     wall = time.perf_counter() - wall0
-    samples_total = (done - start_sample) * r.num_pixels
     bar.close()
     h, w = r.height, r.width
-    meta = {
+    meta = run_record(scene, r.spec, r.options, spp_done=done, spp_requested=spp, seed=seed,
+                      pass_size=k, partial=partial, start_sample=start_sample, wall=wall,
+                      kernel_seconds=kernel_seconds, compile_seconds=r.compile_seconds,
+                      bvh_seconds=r.bvh_seconds, shadow_rays=shadow_rays, dropped=dropped,
+                      nonfinite=acc.nonfinite, device=str(r.device_info),
+                      device_version=r.device_info.version)
+    return RenderResult(acc.mean().reshape(h, w, 3), acc.variance_of_mean().reshape(h, w, 3),
+                        acc.count.reshape(h, w), meta, accumulator=acc)
+
+
+def run_record(scene: Scene, spec, options: RenderOptions, *, spp_done: int, spp_requested: int,
+               seed: int, pass_size: int, partial: bool, start_sample: int, wall: float,
+               kernel_seconds: float, compile_seconds: float, bvh_seconds: float,
+               shadow_rays: int, dropped: dict, nonfinite: int, device: str,
+               device_version: str) -> dict:
+    """The run record of a render (JSON, and EXR attributes), whichever process rendered it."""
+    w, h = scene.sensor.width, scene.sensor.height
+    samples_total = (spp_done - start_sample) * w * h
+    return {
         "scene": scene.path or "<memory>",
-        "estimator": r.estimator.name,
-        "integrator": next(d[11:].lower() for d in r.spec.defines if d.startswith("INTEGRATOR_")),
-        "mis": r.spec.has("MIS"),
-        "options": r.options.as_dict(),
-        "notes": list(r.spec.notes),
-        "spp": done,
-        "spp_requested": spp,
+        "estimator": options.estimator,
+        "integrator": next(d[11:].lower() for d in spec.defines if d.startswith("INTEGRATOR_")),
+        "mis": spec.has("MIS"),
+        "options": options.as_dict(),
+        "notes": list(spec.notes),
+        "spp": spp_done,
+        "spp_requested": spp_requested,
         "seed": seed,
-        "pass_size": k,
+        "pass_size": pass_size,
         "partial": partial,
         "resumed_at": int(start_sample),
         "seconds": wall,
         "wall_seconds": wall,
         "kernel_seconds": kernel_seconds,
-        "compile_seconds": r.compile_seconds,
-        "bvh_seconds": r.bvh_seconds,
+        "compile_seconds": compile_seconds,
+        "bvh_seconds": bvh_seconds,
         "samples_per_second": samples_total / wall if wall > 0 else 0.0,
         "shadow_rays": shadow_rays,
         "shadow_rays_per_second": shadow_rays / wall if wall > 0 else 0.0,
-        "nonfinite_samples": acc.nonfinite,
+        "nonfinite_samples": nonfinite,
         "dropped_light_samples": sum(dropped.values()),
         **dropped,
-        "device": str(r.device_info),
-        "device_version": r.device_info.version,
-        "defines": " ".join(r.spec.options),
-        "kernel_cache_key": r.spec.cache_key(),
+        "device": device,
+        "device_version": device_version,
+        "defines": " ".join(spec.options),
+        "kernel_cache_key": spec.cache_key(),
         "num_lights": len(scene.lights),
         "num_triangles": scene.num_triangles,
         "skipped_degenerate_triangles": scene.skipped_degenerate,
@@ -325,5 +342,3 @@ def render(scene: Scene, options: RenderOptions | str = "uniform", spp: int | No
         "version": __version__,
         "host": platform.node(),
     }
-    return RenderResult(acc.mean().reshape(h, w, 3), acc.variance_of_mean().reshape(h, w, 3),
-                        acc.count.reshape(h, w), meta, accumulator=acc)
