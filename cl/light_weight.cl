@@ -129,3 +129,13 @@ inline float total_importance(const Scene *s, const ShadingPoint *sp)
     }
     return k.sum;
 }
+
+/* pmf(point, light) of a sampler that chooses lights in proportion to light_importance: the
+ * same additions, in the same order, as the samplers' own totals, so the same bits. */
+inline float importance_pmf(const Scene *s, const ShadingPoint *sp, int light)
+{
+    if (light < 0 || light >= s->num_lights)
+        return 0.0f;
+    float w = light_importance(s, sp, light);
+    return w > 0.0f ? w / total_importance(s, sp) : 0.0f;
+}

@@ -38,8 +38,5 @@ LightChoice light_sampler_sample(const Scene *s, const ShadingPoint *sp, float2 
 }
 float light_sampler_pmf(const Scene *s, const ShadingPoint *sp, int light)
 {
-    if (light < 0 || light >= s->num_lights)
-        return 0.0f;
-    float w = light_importance(s, sp, light);
-    return w > 0.0f ? w / total_importance(s, sp) : 0.0f;
+    return importance_pmf(s, sp, light);
 }
