@@ -6,6 +6,7 @@ scene can render any pass, and the result depends only on those numbers.
 
 from __future__ import annotations
 
+import hashlib
 import platform
 import time
 from dataclasses import dataclass, field
@@ -45,6 +46,8 @@ class PassResult:
     dropped: dict = field(default_factory=dict)
 
 
+# Pixel lists whose device copies a renderer keeps (more than a plan has regions).
+PIXEL_BUFFERS_KEPT = 16
 # Scratch memory one pass may use for contribution-cdf's per-work-item CDFs.
 CDF_SCRATCH_BYTES = 256 << 20
 
@@ -175,15 +178,21 @@ class Renderer:
         return max(1, SAMPLES_PER_PASS // (n * self.shadow_rays_per_sample))
 
     def _pixels_buffer(self, pixels: np.ndarray | None):
+        """The device copy of a pixel list, kept for the lists used most recently (a
+        selective render cycles through its regions' lists pass after pass). Keyed by the
+        list's contents, not its address: a list changed in place must not reuse a stale
+        copy."""
         import pyopencl as cl
-        if pixels is None:
-            pixels = self.all_pixels
-        key = pixels.ctypes.data, pixels.shape[0]
-        if key not in self._pixel_buffers:
-            self._pixel_buffers[key] = (pixels, cl.Buffer(
-                self.ctx, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR,
-                hostbuf=np.ascontiguousarray(pixels, np.uint32)))
-        return self._pixel_buffers[key][1], pixels.shape[0]
+        pixels = self.all_pixels if pixels is None else np.ascontiguousarray(pixels, np.uint32)
+        key = hashlib.blake2b(pixels.tobytes(), digest_size=16).digest()
+        buf = self._pixel_buffers.pop(key, None)
+        if buf is None:
+            buf = cl.Buffer(self.ctx, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR,
+                            hostbuf=pixels)
+            while len(self._pixel_buffers) >= PIXEL_BUFFERS_KEPT:
+                self._pixel_buffers.pop(next(iter(self._pixel_buffers)))
+        self._pixel_buffers[key] = buf  # most recent last
+        return buf, pixels.shape[0]
 
     @device_memory_errors("rendering a pass")
     def run_pass(self, seed: int, sample0: int, count: int,

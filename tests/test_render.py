@@ -91,3 +91,16 @@ def test_accumulator_counts_and_excludes_non_finite_samples():
     big = Accumulator(1)
     big.add(np.array([[[1e20] * 3], [[3e20] * 3]], np.float32))
     np.testing.assert_allclose(big.variance_of_mean()[0], 1e40, rtol=1e-6)
+
+
+def test_a_pixel_list_changed_in_place_is_rendered_as_it_is_now():
+    """Device copies of pixel lists are keyed by content: changing a list in place between
+    passes renders the new pixels, not a stale copy."""
+    scene = small(load_scene(CORNELL), 16, 16)
+    r = Renderer(scene, "uniform")
+    pixels = np.arange(0, 32, dtype=np.uint32)
+    a = r.run_pass(3, 0, 2, pixels).samples
+    pixels += 100
+    b = r.run_pass(3, 0, 2, pixels).samples
+    c = r.run_pass(3, 0, 2, np.arange(100, 132, dtype=np.uint32)).samples
+    assert np.array_equal(b, c) and not np.array_equal(a, b)
