@@ -41,22 +41,23 @@ ESTIMATORS += [RenderOptions(estimator="ris", ris_source="power", candidates=8),
 NAMES = [f"{o.estimator}-{o.ris_source}" if o.estimator == "ris" else o.estimator for o in ESTIMATORS]
 
 
+def _setup(name, width, height, reference_spp):
+    """A reduced scene on the device and its `all` reference (seed 1000)."""
+    scene = reduced(ROOT / "scenes" / name, width, height)
+    ds = DeviceScene(scene)
+    ref = render(scene, spp=reference_spp, seed=1000,
+                 renderer=Renderer(scene, RenderOptions("all"), device_scene=ds))
+    return scene, ds, ref
+
+
 @pytest.fixture(scope="module")
 def cornell():
-    scene = reduced(ROOT / "scenes" / "cornell-36.xml", 64, 64)
-    ds = DeviceScene(scene)
-    ref = render(scene, spp=32, seed=1000, renderer=Renderer(scene, RenderOptions("all"),
-                                                             device_scene=ds))
-    return scene, ds, ref
+    return _setup("cornell-36.xml", 64, 64, 32)
 
 
 @pytest.fixture(scope="module")
 def many():
-    scene = reduced(ROOT / "scenes" / "many-1000.xml", 48, 36)
-    ds = DeviceScene(scene)
-    ref = render(scene, spp=8, seed=1000, renderer=Renderer(scene, RenderOptions("all"),
-                                                            device_scene=ds))
-    return scene, ds, ref
+    return _setup("many-1000.xml", 48, 36, 8)
 
 
 def _render(setup, options, spp, seed):
