@@ -1,0 +1,95 @@
+"""What the benchmark sections share: the result shape run.py collects, medians over
+repeats, the machine's description, and markdown tables.
+
+A section is a module with `run(quick: bool) -> dict`, the dict being
+
+    {"title": str, "rows": [dict, ...], "notes": [str, ...], "unavailable": [str, ...]}
+
+plus anything else worth keeping in the JSON: rows are flat dicts whose keys are the table's
+columns (markdown-ready values: numbers or short strings); notes say how the figures were
+taken; `unavailable` names each peer or part that could not run, and why.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import statistics
+import time
+
+
+def section(title: str, rows=None, notes=None, unavailable=None, **extra) -> dict:
+    return {"title": title, "rows": list(rows or []), "notes": list(notes or []),
+            "unavailable": list(unavailable or []), **extra}
+
+
+def median(values) -> float:
+    return float(statistics.median(values))
+
+
+def timed_median(fn, repeats: int, warmup: int = 1):
+    """Call fn() `warmup` times untimed, then `repeats` times; returns (median wall seconds,
+    median process CPU seconds, the last result)."""
+    for _ in range(warmup):
+        fn()
+    walls, cpus = [], []
+    result = None
+    for _ in range(repeats):
+        c0, t0 = time.process_time(), time.perf_counter()
+        result = fn()
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+    return median(walls), median(cpus), result
+
+
+def load_average() -> str:
+    try:
+        return " ".join(f"{x:.2f}" for x in os.getloadavg())
+    except OSError:
+        return "unknown"
+
+
+def machine() -> dict:
+    return {"host": platform.node(), "cpus": os.cpu_count(), "machine": platform.machine(),
+            "python": platform.python_version(), "load_average": load_average(),
+            "when": time.strftime("%Y-%m-%d %H:%M:%S")}
+
+
+def fmt(v) -> str:
+    """A table cell: 4 significant digits for floats, thousands separators for big ints."""
+    if v is None:
+        return "—"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, int):
+        return f"{v:,}" if abs(v) >= 10_000 else str(v)
+    if isinstance(v, float):
+        if v != v:
+            return "—"
+        if v == 0 or 1e-3 <= abs(v) < 1e6:
+            return f"{v:.4g}"
+        return f"{v:.3e}"
+    return str(v).replace("|", "\\|")
+
+
+def markdown_table(rows: list[dict]) -> str:
+    if not rows:
+        return ""
+    cols = list(dict.fromkeys(k for r in rows for k in r))
+    lines = ["| " + " | ".join(cols) + " |",
+             "|" + "|".join("---" if i == 0 else "---:" for i in range(len(cols))) + "|"]
+    for r in rows:
+        lines.append("| " + " | ".join(fmt(r.get(c)) for c in cols) + " |")
+    return "\n".join(lines)
+
+
+def section_markdown(result: dict) -> str:
+    out = [f"## {result['title']}", ""]
+    table = markdown_table(result.get("rows", []))
+    if table:
+        out += [table, ""]
+    for n in result.get("notes", []):
+        out.append(f"- {n}")
+    for u in result.get("unavailable", []):
+        out.append(f"- not run: {u}")
+    return "\n".join(out).rstrip() + "\n"
