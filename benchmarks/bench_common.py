@@ -5,7 +5,8 @@ A section is a module with `run(quick: bool) -> dict`, the dict being
 
     {"title": str, "rows": [dict, ...], "notes": [str, ...], "unavailable": [str, ...]}
 
-plus anything else worth keeping in the JSON: rows are flat dicts whose keys are the table's
+and optionally "tables": [{"title": str, "rows": [...]}, ...] for further tables, plus
+anything else worth keeping in the JSON: rows are flat dicts whose keys are the table's
 columns (markdown-ready values: numbers or short strings); notes say how the figures were
 taken; `unavailable` names each peer or part that could not run, and why.
 """
@@ -88,6 +89,8 @@ def section_markdown(result: dict) -> str:
     table = markdown_table(result.get("rows", []))
     if table:
         out += [table, ""]
+    for extra in result.get("tables", []):
+        out += [f"{extra['title']}:", "", markdown_table(extra["rows"]), ""]
     for n in result.get("notes", []):
         out.append(f"- {n}")
     for u in result.get("unavailable", []):
