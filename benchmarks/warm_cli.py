@@ -62,10 +62,15 @@ def time_command(cmd: list[str], repeats: int, warmup: int = 1) -> tuple[float, 
 
 def run(quick: bool = False, repeats: int = 3) -> dict:
     with tempfile.TemporaryDirectory(prefix="ml-cli-") as tmp:
-        out = Path(tmp) / "cornell-36.exr"
-        cmd = cli_command() + ["render", str(SCENE), "--spp", "1", "-o", str(out)]
-        wall, times = time_command(cmd, repeats)
-        record = json.loads(out.with_suffix(".json").read_text())
+        base = cli_command() + ["render", str(SCENE), "--spp", "1", "-o"]
+        outs = [Path(tmp) / f"cornell-36-{i}.exr" for i in range(repeats + 1)]
+        times = [time_command(base + [str(o)], 1, warmup=0)[0] for o in outs]
+        records = [json.loads(o.with_suffix(".json").read_text()) for o in outs]
+    times, records = times[1:], records[1:]        # the first run fills the caches
+    order = sorted(range(repeats), key=times.__getitem__)
+    mid = order[(repeats - 1) // 2]                # the median run (the lower one if even)
+    wall, record = median(times), records[mid]
+    cmd = base
     # The breakdown's parts are differences of separate commands: their fastest runs, the
     # least disturbed by other work, differ more meaningfully than their medians.
     python, imports, render_imports, context = (
@@ -80,7 +85,7 @@ def run(quick: bool = False, repeats: int = 3) -> dict:
              "of which kernel": float(record["kernel_seconds"]),
              "program build or cache fetch": float(record["compile_seconds"]),
              "BVH build": float(record["bvh_seconds"])}
-    parts["rest (parse, outputs, ...)"] = (wall - context - render_wall
+    parts["rest (parse, outputs, ...)"] = (times[mid] - context - render_wall
                                            - parts["program build or cache fetch"]
                                            - parts["BVH build"])
     met = wall <= TARGET_SECONDS
@@ -91,8 +96,8 @@ def run(quick: bool = False, repeats: int = 3) -> dict:
     notes = [f"One untimed run first (kernel caches warm), then the median of {repeats}; "
              f"{' '.join(Path(c).name for c in cmd[:1])} from {Path(cmd[0]).parent}.",
              "The breakdown takes the fastest of each helper command's runs (its parts are "
-             "differences between separate commands); the render's parts come from the last "
-             "timed run's record; 'rest' is the median wall time less all of them.",
+             "differences between separate commands); the render's parts come from the run "
+             "record of the median run; 'rest' is that run's wall time less all of them.",
              f"device: {record.get('device')}"]
     return section("Warm CLI (second render of cornell-36 at 1 spp)", rows, notes,
                    tables=[{"title": "Where the time goes (seconds)", "rows": breakdown}],
