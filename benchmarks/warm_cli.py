@@ -73,9 +73,10 @@ def run(quick: bool = False, repeats: int = 3) -> dict:
     cmd = base
     # The breakdown's parts are differences of separate commands: their fastest runs, the
     # least disturbed by other work, differ more meaningfully than their medians.
-    python, imports, render_imports, context = (
+    python, imports, render_imports, context, colour = (
         min(time_command([sys.executable, "-c", code], repeats)[1])
-        for code in ("pass", "import manylights.cli", RENDER_IMPORTS, RENDER_IMPORTS + CONTEXT))
+        for code in ("pass", "import manylights.cli", RENDER_IMPORTS, RENDER_IMPORTS + CONTEXT,
+                     "import colour"))
     render_wall = float(record["wall_seconds"])
     parts = {"interpreter start and exit": python,
              "import manylights.cli": imports - python,
@@ -88,6 +89,8 @@ def run(quick: bool = False, repeats: int = 3) -> dict:
     parts["rest (parse, outputs, ...)"] = (times[mid] - context - render_wall
                                            - parts["program build or cache fetch"]
                                            - parts["BVH build"])
+    # The PNG preview's sRGB curve comes from colour-science, imported when the PNG is written.
+    parts["of which: import colour-science (PNG's sRGB curve)"] = colour - python
     met = wall <= TARGET_SECONDS
     rows = [{"command": "manylights render scenes/cornell-36.xml --spp 1 -o OUT.exr",
              "median wall s": wall, "runs s": ", ".join(f"{t:.3f}" for t in times),
