@@ -37,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+from manylights.allocation import option_label
 from manylights.analysis.metrics import expected_relmse, relmse, time_to_target_detail
 from manylights.options import RenderOptions
 from manylights.regions import load_plan
@@ -47,7 +48,9 @@ from manylights.xmlscene import load_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 PLANS = ROOT / "scenes" / "plans"
-ESTIMATOR = "power"          # the estimator of every plan region and of the uniform renders
+# The estimator of the uniform renders the foveated plan and adaptive sampling are measured
+# against, and of the variance plan's [default] (its baseline).
+ESTIMATOR = "power"
 
 
 def cornell_many(base: Scene, nx: int = 40, nz: int = 25, decades: float = 4.0,
@@ -112,44 +115,64 @@ class Bench:
         self.scene, self.ref, self.seeds = scene, ref, seeds
         self.ds = DeviceScene(scene)
         self.options = RenderOptions(ESTIMATOR)
-        self.renderer = Renderer(scene, self.options, device_scene=self.ds)
-        render(scene, spp=1, renderer=self.renderer)      # first launch: machine code
+        self.renderers = {}
+        self.renderer = self.renderer_for(self.options)
         self.pixels = scene.sensor.width * scene.sensor.height
 
-    def measure(self, label, fn, roi=None, **info):
-        """Render fn(seed) for each seed: mean relMSE (whole image, ROI), fastest seconds."""
-        rows = []
-        for k in range(self.seeds):
-            t0 = time.perf_counter()
-            res = fn(1 + k)
-            wall = time.perf_counter() - t0
-            rows.append((res, wall))
-        res0 = rows[0][0]
-        mask = roi(res0) if roi is not None else None
-        out = {"method": label, **info,
-               "relmse": statistics.fmean(relmse(r.mean, self.ref) for r, _ in rows),
-               "relmse_per_seed": [relmse(r.mean, self.ref) for r, _ in rows],
-               # The fastest of the seeds: on a shared machine other work only adds time.
-               "seconds": min(w for _, w in rows),
-               "median_seconds": statistics.median(w for _, w in rows),
-               "kernel_seconds": min(r.metadata["kernel_seconds"] for r, _ in rows),
-               "samples": statistics.fmean(r.metadata.get("rendered_samples", r.metadata.get(
-                   "samples", int(r.samples.sum()))) for r, _ in rows)}
-        out["mean_spp"] = out["samples"] / self.pixels
-        if mask is not None:
-            out["relmse_roi"] = statistics.fmean(relmse(r.mean[mask], self.ref[mask])
-                                                 for r, _ in rows)
-            out["roi_pixels"] = int(mask.sum())
-        return out, res0
+    def renderer_for(self, options: RenderOptions) -> Renderer:
+        if options not in self.renderers:
+            r = self.renderers[options] = Renderer(self.scene, options, device_scene=self.ds)
+            render(self.scene, spp=1, renderer=r)      # first launch: machine code
+        return self.renderers[options]
 
-    def uniform(self, spp, roi=None):
+    def measure_all(self, configs):
+        """Render every config fn(seed) for each seed, the seeds outermost, so that other
+        work on a shared machine falls on all configurations alike. Per config: mean relMSE
+        (whole image, and inside its `roi` mask), fastest seconds of the seeds."""
+        runs = [[] for _ in configs]
+        for k in range(self.seeds):
+            for c, out in zip(configs, runs):
+                t0 = time.perf_counter()
+                res = c["fn"](1 + k)
+                out.append((res, time.perf_counter() - t0))
+        rows = []
+        for c, got in zip(configs, runs):
+            row = {"method": c["label"], **c.get("info", {}),
+                   "relmse": statistics.fmean(relmse(r.mean, self.ref) for r, _ in got),
+                   "relmse_per_seed": [relmse(r.mean, self.ref) for r, _ in got],
+                   # The fastest of the seeds: on a shared machine other work only adds time.
+                   "seconds": min(w for _, w in got),
+                   "median_seconds": statistics.median(w for _, w in got),
+                   "kernel_seconds": min(r.metadata["kernel_seconds"] for r, _ in got),
+                   "samples": statistics.fmean(r.metadata.get("rendered_samples", r.metadata.get(
+                       "samples", int(r.samples.sum()))) for r, _ in got)}
+            row["mean_spp"] = row["samples"] / self.pixels
+            mask = c.get("roi")
+            if mask is not None:
+                row["relmse_roi"] = statistics.fmean(relmse(r.mean[mask], self.ref[mask])
+                                                     for r, _ in got)
+                row["roi_pixels"] = int(mask.sum())
+            if "region_spp" in c:
+                row["region_spp"] = c["region_spp"](got[0][0])
+            rows.append(row)
+        return rows
+
+    def uniform(self, spp, options=None, roi=None, label=None):
         spp = max(1, int(round(spp)))
-        return self.measure("uniform", lambda seed: render(
-            self.scene, spp=spp, seed=seed, renderer=self.renderer), roi, spp=spp)[0]
+        options = options or self.options
+        r = self.renderer_for(options)
+        return {"label": label or f"uniform {option_label(options, RenderOptions())}",
+                "fn": lambda seed: render(self.scene, spp=spp, seed=seed, renderer=r),
+                "roi": roi, "info": {"spp": spp, "estimator": option_label(options,
+                                                                          RenderOptions())}}
 
     def plan(self, label, plan, roi=None, **info):
-        return self.measure(label, lambda seed: render_selective(
-            self.scene, plan, seed=seed, device_scene=self.ds), roi, **info)
+        return {"label": label, "roi": roi, "info": info,
+                "fn": lambda seed: render_selective(self.scene, plan, seed=seed,
+                                                    device_scene=self.ds),
+                "region_spp": lambda res: [
+                    f"{r['spp']}:{r['estimator']}" + (f"{r['candidates']}" if r.get(
+                        "candidates") else "") for r in res.regions]}
 
 
 def top_regions(plan, share=0.2):
@@ -157,6 +180,25 @@ def top_regions(plan, share=0.2):
     q = list(plan.map.quantiles)
     first = 1 + max(i for i, v in enumerate(q) if v <= 1 - share + 1e-9)
     return lambda res: res.region >= first
+
+
+def match(plan_rows, u):
+    """Time and samples with which the plan reaches the uniform row u's relMSE."""
+    same = next((v for v in plan_rows if v["budget"] == u["spp"]), None)
+    t = time_to_target_detail([v["seconds"] for v in plan_rows],
+                              [v["relmse"] for v in plan_rows], u["relmse"])
+    n = time_to_target_detail([v["mean_spp"] for v in plan_rows],
+                              [v["relmse"] for v in plan_rows], u["relmse"])
+    return {"uniform": u["method"], "uniform_spp": u["spp"], "uniform_relmse": u["relmse"],
+            "uniform_seconds": u["seconds"],
+            "plan_relmse_same_samples": same and same["relmse"],
+            "plan_roi_relmse_same_samples": same and same.get("relmse_roi"),
+            "uniform_roi_relmse": u.get("relmse_roi"),
+            "plan_seconds_same_samples": same and same["seconds"],
+            "plan_seconds_to_match": t.seconds, "how": t.how,
+            "time_ratio": (t.seconds / u["seconds"]) if t.seconds else None,
+            "plan_spp_to_match": n.seconds, "how_spp": n.how,
+            "samples_ratio": (n.seconds / u["spp"]) if n.seconds else None}
 
 
 def bench_scene(name, size, seeds, budgets, plan_budgets, target, ref_spp, cache):
@@ -171,54 +213,45 @@ def bench_scene(name, size, seeds, budgets, plan_budgets, target, ref_spp, cache
     out = {"scene": name, "lights": len(scene.lights), "size": size, "reference": ref_info,
            "device": str(b.ds.device_info)}
 
-    # Variance-driven plan over a range of budgets, the uniform allocation at `budgets`.
+    # The variance-driven plan over a range of budgets against uniform allocations of the
+    # plan's default estimator (the baseline) and of each of its candidates.
     vplan = load_plan(PLANS / "variance.toml")
-    vrows, mask = [], None
-    for B in plan_budgets:
-        p = replace(vplan, budget=B, regions=dict(vplan.regions))
-        # One ROI for every comparison: the top regions of the first run's map.
-        roi = top_regions(vplan) if mask is None else (lambda _r: mask)
-        row, res = b.plan("variance plan", p, roi=roi, budget=B)
-        mask = top_regions(vplan)(res) if mask is None else mask
-        row["region_spp"] = [r["spp"] for r in res.regions]
-        vrows.append(row)
-    urows = [b.uniform(B, lambda _r: mask) for B in budgets]
-    matches = []
+    default = vplan.default_options(RenderOptions())
+    cands = [default] + [o for o in vplan.map.candidate_options(default) if o != default]
+    # One ROI for every comparison: the top regions of a first run's map (also a warm-up).
+    first = render_selective(scene, vplan, seed=0, device_scene=b.ds)
+    mask = top_regions(vplan)(first)
+    configs = [b.plan("variance plan", replace(vplan, budget=B, regions=dict(vplan.regions)),
+                      roi=mask, budget=B) for B in plan_budgets]
+    configs += [b.uniform(B, o, roi=mask) for o in cands for B in budgets]
+    rows = b.measure_all(configs)
+    vrows, urows = rows[:len(plan_budgets)], rows[len(plan_budgets):]
+    by_est = {}
     for u in urows:
-        # Same total samples: the plan run whose budget is the uniform spp.
-        same = next((v for v in vrows if v["budget"] == u["spp"]), None)
-        t = time_to_target_detail([v["seconds"] for v in vrows], [v["relmse"] for v in vrows],
-                                  u["relmse"])
-        n = time_to_target_detail([v["mean_spp"] for v in vrows], [v["relmse"] for v in vrows],
-                                  u["relmse"])
-        matches.append({
-            "uniform_spp": u["spp"], "uniform_relmse": u["relmse"],
-            "uniform_seconds": u["seconds"],
-            "plan_relmse_same_samples": same and same["relmse"],
-            "plan_roi_relmse_same_samples": same and same["relmse_roi"],
-            "uniform_roi_relmse": u["relmse_roi"],
-            "plan_seconds_same_samples": same and same["seconds"],
-            "plan_seconds_to_match": t.seconds, "how": t.how,
-            "time_ratio": (t.seconds / u["seconds"]) if t.seconds else None,
-            "plan_spp_to_match": n.seconds, "how_spp": n.how,
-            "samples_ratio": (n.seconds / u["spp"]) if n.seconds else None})
-    out["variance"] = {"plan": vrows, "uniform": urows, "matches": matches}
+        by_est.setdefault(u["estimator"], []).append(u)
+    # The best single estimator: the lowest relMSE x seconds of its uniform renders.
+    best = min(by_est, key=lambda e: statistics.fmean(u["relmse"] * u["seconds"]
+                                                      for u in by_est[e]))
+    out["variance"] = {"plan": vrows, "uniform": urows, "baseline": option_label(default, RenderOptions()), "best_single": best,
+                       "matches": [match(vrows, u) for u in urows]}
 
     # Foveated plan against uniform with its total samples; ROI: the fovea (region 0).
     fplan = load_plan(PLANS / "foveated.toml")
     fovea = fplan.region_map(size, size) == 0
-    frow, fres = b.plan("foveated plan", fplan, roi=lambda _r: fovea)
-    frow["region_spp"] = [r["spp"] for r in fres.regions]
-    fu = b.uniform(frow["samples"] / b.pixels, roi=lambda _r: fovea)
+    frow, = b.measure_all([b.plan("foveated plan", fplan, roi=fovea)])
+    fu, = b.measure_all([b.uniform(frow["samples"] / b.pixels, roi=fovea)])
     out["foveated"] = {"plan": frow, "uniform": fu}
 
     # Adaptive sampling against uniform with its total samples.
     max_spp = 4 * max(budgets)
-    arow, ares = b.measure("adaptive", lambda seed: render_adaptive(
-        scene, target, b.options, seed=seed, pilot_spp=8, max_spp=max_spp, device_scene=b.ds),
-        target=target, max_spp=max_spp)
+    arow, = b.measure_all([{"label": "adaptive", "info": {"target": target, "max_spp": max_spp},
+                            "fn": lambda seed: render_adaptive(
+                                scene, target, b.options, seed=seed, pilot_spp=8,
+                                max_spp=max_spp, device_scene=b.ds)}])
+    ares = render_adaptive(scene, target, b.options, seed=1, pilot_spp=8, max_spp=max_spp,
+                           device_scene=b.ds)
     arow["converged_fraction"] = ares.metadata["adaptive"]["converged_fraction"]
-    au = b.uniform(arow["samples"] / b.pixels)
+    au, = b.measure_all([b.uniform(arow["samples"] / b.pixels)])
     out["adaptive"] = {"plan": arow, "uniform": au}
     return out
 
@@ -228,21 +261,25 @@ def fmt(v, spec):
 
 
 def print_scene(r):
-    print(f"\n## {r['scene']} ({r['lights']} lights, {r['size']}x{r['size']}, estimator "
-          f"{ESTIMATOR}; reference {r['reference']['estimator']} {r['reference']['spp']} spp, "
-          f"its own expected relMSE {r['reference']['expected_relmse']:.2e})")
-    print(f"{'method':<16}{'mean spp':>9}{'relMSE':>10}{'relMSE ROI':>12}{'wall s':>8}"
-          f"{'kernel s':>10}  region spp")
-    rows = (r["variance"]["uniform"] + r["variance"]["plan"] + [r["foveated"]["plan"],
-            r["foveated"]["uniform"], r["adaptive"]["plan"], r["adaptive"]["uniform"]])
+    v = r["variance"]
+    print(f"\n## {r['scene']} ({r['lights']} lights, {r['size']}x{r['size']}; reference "
+          f"{r['reference']['estimator']} {r['reference']['spp']} spp, its own expected relMSE "
+          f"{r['reference']['expected_relmse']:.2e}; baseline estimator {v['baseline']}, "
+          f"best single estimator {v['best_single']})")
+    print(f"{'method':<24}{'mean spp':>9}{'relMSE':>10}{'relMSE ROI':>12}{'wall s':>8}"
+          f"{'kernel s':>10}  region spp:estimator")
+    rows = (v["uniform"] + v["plan"] + [r["foveated"]["plan"], r["foveated"]["uniform"],
+                                        r["adaptive"]["plan"], r["adaptive"]["uniform"]])
     for x in rows:
-        print(f"{x['method']:<16}{x['mean_spp']:>9.1f}{x['relmse']:>10.5f}"
+        print(f"{x['method']:<24}{x['mean_spp']:>9.1f}{x['relmse']:>10.5f}"
               f"{fmt(x.get('relmse_roi'), '12.5f') if 'relmse_roi' in x else '-':>12}"
-              f"{x['seconds']:>8.2f}{x['kernel_seconds']:>10.2f}  {x.get('region_spp', '')}")
-    for m in r["variance"]["matches"]:
+              f"{x['seconds']:>8.2f}{x['kernel_seconds']:>10.2f}  {' '.join(x.get('region_spp', ''))}")
+    for m in v["matches"]:
         ratio = m["time_ratio"]
-        print(f"variance plan vs uniform {m['uniform_spp']} spp (relMSE {m['uniform_relmse']:.5f},"
-              f" {m['uniform_seconds']:.2f} s): same samples -> relMSE "
+        tag = (" [baseline]" if m["uniform"].endswith(" " + v["baseline"]) else "") + \
+              (" [best single]" if m["uniform"].endswith(" " + v["best_single"]) else "")
+        print(f"variance plan vs {m['uniform']} {m['uniform_spp']} spp{tag} (relMSE "
+              f"{m['uniform_relmse']:.5f}, {m['uniform_seconds']:.2f} s): same samples -> relMSE "
               f"{fmt(m['plan_relmse_same_samples'], '.5f')}; reaches it in "
               f"{fmt(m['plan_seconds_to_match'], '.2f')} s ({m['how']}) = "
               f"{fmt(ratio, '.2f')} x the uniform time, with "
@@ -267,10 +304,10 @@ def main(argv=None):
     ap.add_argument("--cache", type=Path,
                     default=Path(tempfile.gettempdir()) / "manylights-selective-benefit",
                     help="folder for reference renders ('' for none)")
-    ap.add_argument("--budgets", type=int, nargs="+", default=[32, 64],
+    ap.add_argument("--budgets", type=int, nargs="+", default=[32, 64, 128],
                     help="uniform spp to compare with")
     ap.add_argument("--plan-budgets", type=float, nargs="+",
-                    default=[12, 16, 20, 24, 32, 40, 48, 64],
+                    default=[10, 12, 16, 20, 24, 32, 40, 48, 64, 96, 128],
                     help="budgets (mean spp) of the variance plan")
     ap.add_argument("--target", type=float, default=0.1, help="adaptive target error")
     ap.add_argument("--json", default="selective_benefit.json")

@@ -44,6 +44,9 @@ MAX_DIRECT_GREY = 63
 # estimate that drives variance maps and adaptive sampling.
 REL_EPSILON = 1e-2
 
+# A region's estimator (or spp) chosen by the plan from a pilot: see VarianceMap.
+AUTO = "auto"
+
 # Region keys that are RenderOptions fields (None: inherit).
 OPTION_KEYS = ("estimator", "integrator", "max_depth", "mis", "shadow_rays", "candidates",
                "ris_source", "rr_depth")
@@ -118,17 +121,43 @@ class MaskMap:
 
 @dataclass(frozen=True)
 class VarianceMap:
-    """A pilot of `pilot_spp` samples per pixel (estimator: the plan's default unless set),
-    its relative variance of the mean smoothed by a (2 smooth + 1)^2 box, cut at these
-    quantiles into len(quantiles) + 1 regions, 0 the lowest error."""
+    """A pilot of `pilot_spp` samples per pixel, its relative variance of the mean smoothed
+    by a (2 smooth + 1)^2 box, cut at these quantiles into len(quantiles) + 1 regions, 0 the
+    lowest error.
+
+    `estimators`: candidates for the regions whose estimator is "auto", each an estimator
+    name or a dict of option keys ({"estimator": "ris", "candidates": 4}) over the plan's
+    default options. Before the pilot, each candidate renders `pilot_spp` samples of one
+    pixel in every `trial_stride` x `trial_stride` block (the trial); an auto region takes
+    the candidate with the lowest relative variance x seconds per sample on its trial
+    pixels. The pilot's estimator: `estimator` if set, else the trial's best over the whole
+    image, else the plan's default."""
     pilot_spp: int = 8
     estimator: str | None = None
     quantiles: tuple[float, ...] = (0.5, 0.9)
     smooth: int = 1
+    estimators: tuple = ()
+    trial_stride: int = 4
+
+    def __post_init__(self):
+        # Candidates as sorted (key, value) tuples: hashable, and equal when equal as dicts.
+        cands = tuple(tuple(sorted(({"estimator": c} if isinstance(c, str) else dict(c)).items()))
+                      if isinstance(c, (str, dict)) else tuple(c) for c in self.estimators)
+        object.__setattr__(self, "estimators", cands)
+        object.__setattr__(self, "quantiles", tuple(self.quantiles))
 
     @property
     def num_regions(self) -> int:
         return len(self.quantiles) + 1
+
+    def candidate_options(self, base: RenderOptions) -> list[RenderOptions]:
+        """The candidates as RenderOptions over `base`, duplicates dropped, in order."""
+        out = []
+        for c in self.estimators:
+            o = replace(base, **dict(c)).validate()
+            if o not in out:
+                out.append(o)
+        return out
 
 
 @dataclass
@@ -160,9 +189,11 @@ class Plan:
         self.validate()
 
     def default_options(self, base: RenderOptions | None = None) -> RenderOptions:
-        """The options a region with no keys of its own gets (what a pilot renders with)."""
+        """The options a region with no keys of its own gets (what a pilot renders with,
+        unless a trial chooses); a default estimator "auto" leaves `base`'s."""
         base = base or RenderOptions()
-        return replace(base, **{k: v for k, v in self.defaults.items() if k in OPTION_KEYS})
+        return replace(base, **{k: v for k, v in self.defaults.items()
+                                if k in OPTION_KEYS and not (k == "estimator" and v == AUTO)})
 
     @property
     def name(self) -> str:
@@ -179,8 +210,12 @@ class Plan:
             if r.id != rid:
                 raise self.error(key, f"the table says id {r.id}")
             _check_id(rid, self, key)
+            if r.estimator == AUTO:
+                if not (isinstance(self.map, VarianceMap) and self.map.estimators):
+                    raise self.error(f"{key}.estimator", '"auto" needs a variance map with '
+                                                         'estimators to choose from')
             for k in OPTION_KEYS:
-                if getattr(r, k) is not None:
+                if getattr(r, k) is not None and not (k == "estimator" and r.estimator == AUTO):
                     try:
                         RenderOptions(**{k: getattr(r, k)}).validate()
                     except (ManylightsError, TypeError) as e:
@@ -237,6 +272,22 @@ class Plan:
                     RenderOptions(estimator=m.estimator).validate()
                 except ManylightsError as e:
                     raise self.error("map.variance.estimator", str(e)) from None
+            if not _is_int(m.trial_stride) or not 1 <= m.trial_stride <= 64:
+                raise self.error("map.variance.trial_stride",
+                                 "the trial stride is an integer in 1..64 pixels")
+            for i, c in enumerate(m.estimators):
+                ckey = f"map.variance.estimators[{i}]"
+                c = dict(c)
+                unknown = sorted(set(c) - set(OPTION_KEYS))
+                if unknown:
+                    raise self.error(f"{ckey}.{unknown[0]}",
+                                     f"unknown key (known: {', '.join(OPTION_KEYS)})")
+                if "estimator" not in c:
+                    raise self.error(ckey, "a candidate needs an estimator")
+                try:
+                    RenderOptions(**c).validate()
+                except (ManylightsError, TypeError) as e:
+                    raise self.error(ckey, str(e)) from None
             self.require_ids(range(m.num_regions), "map.variance.quantiles")
         elif isinstance(m, MaskMap):
             if m.ids not in MASK_MODES:
@@ -470,7 +521,8 @@ _TOP_KEYS = {"map", "region", "default", "budget"}
 _MAP_KEYS = {"mask", "ids", "shape", "background", "units", "variance"}
 _SHAPE_KEYS = {"rect": {"type", "min", "max", "id", "units"},
                "disc": {"type", "center", "radii", "ids", "units"}}
-_VARIANCE_KEYS = {"pilot_spp", "estimator", "quantiles", "smooth"}
+_VARIANCE_KEYS = {"pilot_spp", "estimator", "quantiles", "smooth", "estimators",
+                  "trial_stride"}
 
 
 class _File:
@@ -596,7 +648,28 @@ def _map(f: _File, m: dict, folder: Path):
         if not isinstance(v["estimator"], str):
             raise f.error("map.variance.estimator", "expected a string")
         args["estimator"] = v["estimator"]
+    if "trial_stride" in v:
+        args["trial_stride"] = f.number(v["trial_stride"], "map.variance.trial_stride", True)
+    if "estimators" in v:
+        cands = v["estimators"]
+        if not isinstance(cands, list) or not cands:
+            raise f.error("map.variance.estimators",
+                          "expected a list of estimator names or tables of options")
+        args["estimators"] = tuple(_candidate(f, c, f"map.variance.estimators[{i}]")
+                                   for i, c in enumerate(cands))
     return VarianceMap(**args)
+
+
+def _candidate(f: _File, c, key: str) -> dict:
+    """One estimator candidate of a variance map: a name, or a table of option keys."""
+    if isinstance(c, str):
+        return {"estimator": c}
+    c = f.table(c, key)
+    f.keys(c, OPTION_KEYS, key)
+    fields_ = _region_fields(f, c, key)
+    if fields_.get("estimator") == AUTO:
+        raise f.error(f"{key}.estimator", 'a candidate is an estimator, not "auto"')
+    return fields_
 
 
 def load_plan(path) -> Plan:

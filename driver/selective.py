@@ -19,7 +19,7 @@ import math
 import os
 import platform
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -29,8 +29,10 @@ from .errors import ManylightsError
 from .kernels import render_program_spec, resolve_integrator
 from .options import RenderOptions
 from .progress import Progress
-from .regions import (MaskMap, Plan, ShapesMap, VarianceMap, box_filter, id_dtype, load_plan,
-                      max_filter, relative_variance, variance_map)
+from .allocation import (Trial, allocate, choose_estimators, option_label, tile_order,
+                         trial_pixels)
+from .regions import (AUTO, OPTION_KEYS, MaskMap, Plan, ShapesMap, VarianceMap, box_filter, id_dtype,
+                      load_plan, max_filter, relative_variance, variance_map)
 from .render import DeviceScene, Renderer, RenderResult
 from .scene import Scene
 
@@ -42,17 +44,26 @@ class SelectiveResult(RenderResult):
 
 
 class _Renderers:
-    """One Renderer per distinct RenderOptions, all on one DeviceScene."""
+    """One Renderer per distinct RenderOptions, all on one DeviceScene; and the record of
+    each options' program (computed once: it reads every kernel source)."""
 
     def __init__(self, scene: Scene, device_scene: DeviceScene):
         self.scene, self.ds = scene, device_scene
         self.by_options: dict[RenderOptions, Renderer] = {}
+        self._records: dict[RenderOptions, dict] = {}
 
     def get(self, options: RenderOptions) -> Renderer:
         r = self.by_options.get(options)
         if r is None:
             r = self.by_options[options] = Renderer(self.scene, options, device_scene=self.ds)
         return r
+
+    def record(self, options: RenderOptions) -> dict:
+        if options not in self._records:
+            r = self.by_options.get(options)
+            self._records[options] = _options_record(self.scene, options,
+                                                     r.spec if r is not None else None)
+        return dict(self._records[options])
 
 
 @dataclass
@@ -65,6 +76,8 @@ class _Job:
     seed: int
     pass_size: int
     done: int = 0
+    # Where the pixels' samples go in the accumulator (None: at the pixel indices).
+    slots: np.ndarray | None = None
     passes: int = 0
     kernel_seconds: float = 0.0
     seconds: float = 0.0
@@ -85,10 +98,10 @@ def _device_scene(scene: Scene, device, device_scene) -> DeviceScene:
     return device_scene
 
 
-def _run(job: _Job, count: int, acc: Accumulator) -> int:
+def _run(job: _Job, count: int, local: Accumulator) -> int:
     t0 = time.perf_counter()
     res = job.renderer.run_pass(job.seed, job.done, count, job.pixels)
-    acc.add(res.samples, job.pixels)
+    local.add(res.samples)
     job.seconds += time.perf_counter() - t0
     job.kernel_seconds += res.kernel_seconds
     job.shadow_rays += res.shadow_rays
@@ -97,32 +110,60 @@ def _run(job: _Job, count: int, acc: Accumulator) -> int:
     return count * len(job.pixels)
 
 
+_FIELDS = ("sum", "sum_sq", "count")
+
+
 def _render_jobs(jobs, acc: Accumulator, bar: Progress, wall0: float,
-                 should_stop) -> tuple[bool, int]:
-    """Interleave the jobs' passes, the least advanced first; (partial?, samples done)."""
+                 should_stop, bar_offset: int = 0) -> tuple[bool, int]:
+    """Interleave the jobs' passes, the least advanced first; (partial?, samples done).
+    The bar shows bar_offset + the samples done here.
+
+    Each job accumulates in accumulators of its own, in the order of its pixel list, moved
+    out of `acc` at the start and back at the end: adding a pass to a scattered pixel list
+    in place costs about 5 times a contiguous add (numpy's fancy indexing), which is a third
+    of a sample's device time. The sums are the same float64 additions in the same order."""
+    index = [j.pixels if j.slots is None else j.slots for j in jobs]
+    local = []
+    for i in index:
+        a = Accumulator(len(i))
+        for name in _FIELDS:
+            getattr(a, name)[:] = getattr(acc, name)[i]
+        local.append(a)
     done_samples = 0
+    partial = False
     while True:
-        live = [j for j in jobs if j.done < j.spp]
+        live = [k for k, j in enumerate(jobs) if j.done < j.spp]
         if not live:
-            return False, done_samples
-        j = min(live, key=lambda j: (j.done / j.spp, j.rid))
-        done_samples += _run(j, min(j.pass_size, j.spp - j.done), acc)
-        bar.update(done_samples, done_samples / max(time.perf_counter() - wall0, 1e-9))
+            break
+        k = min(live, key=lambda k: (jobs[k].done / jobs[k].spp, jobs[k].rid))
+        j = jobs[k]
+        done_samples += _run(j, min(j.pass_size, j.spp - j.done), local[k])
+        shown = bar_offset + done_samples
+        bar.update(shown, shown / max(time.perf_counter() - wall0, 1e-9))
         if should_stop is not None and should_stop() and any(j.done < j.spp for j in jobs):
-            return True, done_samples
+            partial = True
+            break
+    for i, a in zip(index, local):
+        for name in _FIELDS:
+            getattr(acc, name)[i] = getattr(a, name)
+        acc.nonfinite += a.nonfinite
+    return partial, done_samples
 
 
 def _group(region_map: np.ndarray) -> dict[int, np.ndarray]:
-    """Each id's pixel indices (ascending, uint32), by one stable sort."""
-    flat = region_map.ravel()
-    order = np.argsort(flat, kind="stable").astype(np.uint32)
-    ids, starts = np.unique(flat[order], return_index=True)
+    """Each id's pixel indices (uint32) in tile order (allocation.tile_order: a work-group
+    covers a compact patch of the region), by one stable sort on (id, Morton code)."""
+    h, w = region_map.shape
+    order = tile_order(np.arange(h * w, dtype=np.uint32), w)
+    flat = region_map.ravel()[order]
+    order = order[np.argsort(flat, kind="stable")]
+    ids, starts = np.unique(region_map.ravel()[order], return_index=True)
     ends = list(starts[1:]) + [len(order)]
     return {int(i): np.ascontiguousarray(order[s:e]) for i, s, e in zip(ids, starts, ends)}
 
 
-def _options_record(scene: Scene, o: RenderOptions) -> dict:
-    spec = render_program_spec(scene, o)
+def _options_record(scene: Scene, o: RenderOptions, spec=None) -> dict:
+    spec = spec or render_program_spec(scene, o)
     integrator, depth = resolve_integrator(scene, o)
     return {"estimator": o.estimator, "integrator": integrator,
             "max_depth": depth if integrator == "path" else None,
@@ -175,38 +216,206 @@ def _metadata(scene: Scene, ds: DeviceScene, renderers: list[Renderer], records:
     }
 
 
-def _auto_spp(plan: Plan, groups, per_sample_relvar, fixed_cost: int, floors: dict,
-              reused: dict, num_pixels: int) -> tuple[dict[int, int], str | None]:
-    """spp of the "auto" regions: n_j = max(floor_j, c sqrt(mean a over region j)), a the
-    pilot's per-sample relative variance (the allocation that minimises relMSE for a given
-    number of samples), with c the largest for which all samples rendered, pilot included,
-    fit in budget x pixels."""
-    auto = [rid for rid, r in plan.regions.items()
-            if r.spp == "auto" and rid in groups and not r.constant]
+# An estimator trial runs in this many rounds (see _variance_pilot).
+TRIAL_ROUNDS = 2
+
+
+@dataclass
+class _Pilot:
+    """What a variance map's pilot (and its estimator trial) leaves for the plan."""
+    options: RenderOptions
+    acc: Accumulator                 # the pilot's samples 0 .. spp - 1 of every pixel
+    spp: int
+    per_sample_relvar: np.ndarray    # (pixels,) the pilot's a_i
+    region_map: np.ndarray
+    seconds_per_sample: float        # the pilot's options' device seconds per sample
+    trials: list[Trial]
+    trial_raw: list[dict]            # each trial's candidate as the plan gives it
+    trial_pixels: np.ndarray
+    samples: int                     # samples rendered, trial included
+    record: dict
+
+
+def _variance_pilot(scene: Scene, plan: Plan, base: RenderOptions, renderers: _Renderers,
+                    seed: int, pass_size: int | None, progress: bool, wall0: float) -> _Pilot:
+    """The estimator trial (if the map has candidates), then the pilot, then the map."""
+    vm = plan.map
+    w, h = scene.sensor.width, scene.sensor.height
+    num_pixels = w * h
+    default = plan.default_options(base)
+    raw, cands = [], []
+    for c in vm.estimators:
+        o = replace(default, **dict(c)).validate()
+        if o not in cands:
+            raw.append(dict(c))
+            cands.append(o)
+    tpix = tile_order(trial_pixels(w, h, vm.trial_stride), w) if cands else \
+        np.zeros(0, np.uint32)
+    explicit = default.with_(estimator=vm.estimator) if vm.estimator is not None else None
+    shared = bool(cands) and (explicit is None or explicit in cands)   # see below
+    bar = Progress(vm.pilot_spp * (num_pixels + len(tpix) * (len(cands) - shared)),
+                   unit="pilot samples", enabled=progress)
+    samples = 0
+    # The candidates take turns over TRIAL_ROUNDS slices of the trial pixels, so that other
+    # work on the device slows them alike rather than whichever ran at the time.
+    trial_accs = [Accumulator(len(tpix)) for _ in cands]
+    trial_jobs = [[] for _ in cands]
+    for chunk in np.array_split(np.arange(len(tpix)), min(TRIAL_ROUNDS, max(len(tpix), 1))):
+        for i, o in enumerate(cands):
+            r = renderers.get(o)
+            job = _Job(-1, r, tpix[chunk], vm.pilot_spp, seed,
+                       pass_size or r.default_pass_size(len(chunk)), slots=chunk)
+            _, k = _render_jobs([job], trial_accs[i], bar, wall0, None, samples)
+            samples += k
+            trial_jobs[i].append(job)
+    nonfinite = sum(a.nonfinite for a in trial_accs)
+    trials, trial_records = [], []
+    for o, acc, js in zip(cands, trial_accs, trial_jobs):
+        k = vm.pilot_spp * len(tpix)
+        kernel = sum(j.kernel_seconds for j in js)
+        t = Trial(o, option_label(o, default),
+                  relative_variance(acc.mean(), acc.variance_of_mean()) * vm.pilot_spp,
+                  kernel / max(k, 1))
+        trials.append(t)
+        trial_records.append({"label": t.label, **renderers.record(o),
+                              "samples": k, "kernel_seconds": kernel,
+                              "seconds": sum(j.seconds for j in js),
+                              "shadow_rays_traced": sum(j.shadow_rays for j in js),
+                              "seconds_per_sample": t.seconds_per_sample,
+                              "mean_relvar_per_sample": float(t.per_sample_relvar.mean()),
+                              "relvar_x_seconds": t.cost()})
+    if explicit is not None:
+        popts, chosen_by = explicit, "map.variance.estimator"
+    elif trials:
+        popts, chosen_by = trials[int(np.argmin([t.cost() for t in trials]))].options, "trial"
+    else:
+        popts, chosen_by = default.validate(), "default"
+    pilot_acc = Accumulator(num_pixels)
+    rest = tile_order(np.arange(num_pixels, dtype=np.uint32), w)
+    if popts in cands:
+        # The trial's samples of the pilot's options are the pilot's samples of the trial
+        # pixels (same seed, pixels and sample indices): kept, not rendered twice.
+        acc = trial_accs[cands.index(popts)]
+        for name in ("sum", "sum_sq", "count"):
+            getattr(pilot_acc, name)[tpix] = getattr(acc, name)
+        keep = np.ones(num_pixels, bool)
+        keep[tpix] = False
+        rest = rest[keep[rest]]
+    pr = renderers.get(popts)
+    pj = _Job(-1, pr, rest, vm.pilot_spp, seed, pass_size or pr.default_pass_size(len(rest)))
+    k = 0
+    if len(rest):
+        _, k = _render_jobs([pj], pilot_acc, bar, wall0, None, samples)
+    bar.close()
+    samples += k
+    pilot_acc.nonfinite += nonfinite
+    if popts in cands:
+        seconds_per_sample = trials[cands.index(popts)].seconds_per_sample
+    else:
+        seconds_per_sample = pj.kernel_seconds / max(k, 1)
+    relvar_flat = relative_variance(pilot_acc.mean(), pilot_acc.variance_of_mean())
+    relvar = relvar_flat.reshape(h, w)
+    region_map = variance_map(relvar, vm.quantiles, vm.smooth)
+    cuts = np.quantile(box_filter(relvar, vm.smooth), list(vm.quantiles))
+    trial_kernel = sum(t["kernel_seconds"] for t in trial_records)
+    record = {"estimator": popts.estimator, "options": option_label(popts, default),
+              "chosen_by": chosen_by, "spp": vm.pilot_spp, "samples": samples,
+              "kernel_seconds": pj.kernel_seconds + trial_kernel,
+              "seconds": pj.seconds + sum(t["seconds"] for t in trial_records),
+              "shadow_rays_traced": pj.shadow_rays + sum(t["shadow_rays_traced"]
+                                                         for t in trial_records),
+              "quantiles": list(vm.quantiles), "smooth": vm.smooth,
+              "thresholds": [float(t) for t in cuts],
+              "trial_pixels": int(len(tpix)), "trial_stride": vm.trial_stride,
+              "trial": trial_records}
+    return _Pilot(popts.validate(), pilot_acc, vm.pilot_spp, relvar_flat * vm.pilot_spp,
+                  region_map, seconds_per_sample, trials, raw, tpix, samples, record)
+
+
+def _choose_auto_estimators(plan: Plan, pilot: _Pilot, opts: dict,
+                            spp_of: dict) -> dict[int, dict]:
+    """Set opts[rid] for the regions whose estimator is "auto" (holding the pilot's options
+    now, with spp_of[rid] samples); the choice records. A region that keeps the pilot's n0
+    samples of n needs n - n0 new ones: another candidate is taken only if its score (relative
+    variance x cost) is below the pilot's times (n - n0) / n, i.e. only if in the time of those
+    n - n0 samples it reaches a lower variance than the n samples would."""
+    auto = [rid for rid, r in plan.regions.items() if not r.constant and r.estimator == AUTO]
     if not auto:
-        return {}, None
-    size = {rid: len(groups[rid]) for rid in auto}
-    root = {rid: math.sqrt(max(float(per_sample_relvar[groups[rid]].mean()), 0.0))
-            for rid in auto}
-    left = plan.budget * num_pixels - fixed_cost
+        return {}
+    cands = [t.options for t in pilot.trials]
+    keep = cands.index(pilot.options) if pilot.options in cands else None
+    fallback = keep if keep is not None else int(np.argmin([t.cost() for t in pilot.trials]))
+    discount = {}
+    for rid in auto:
+        n = spp_of[rid]
+        kept = pilot.spp if (plan.regions[rid].seed_offset == 0 and n >= pilot.spp) else 0
+        discount[rid] = (n - kept) / n
+    trial_region = pilot.region_map.ravel()[pilot.trial_pixels]
+    choice, scores = choose_estimators(pilot.trials, trial_region, auto, fallback, keep, discount)
+    for rid in auto:
+        i = choice[rid]
+        opts[rid] = _auto_options(plan.regions[rid], cands[i], pilot.trial_raw[i])
+        scores[rid]["chosen"] = pilot.trials[i].label
+    return scores
 
-    def alloc(c):
-        return {rid: max(floors[rid], int(round(c * root[rid]))) for rid in auto}
 
-    def cost(n):
-        return sum(size[rid] * (n[rid] - reused[rid]) for rid in auto)
+def _auto_options(region, candidate: RenderOptions, raw: dict) -> RenderOptions:
+    """An auto region's options: the candidate's, with the keys the region sets that the
+    candidate does not (the region's keys include the plan's defaults, on which the
+    candidates were built, so only the region's own keys change anything)."""
+    own = {k: getattr(region, k) for k in OPTION_KEYS
+           if k != "estimator" and k not in raw and getattr(region, k) is not None}
+    return replace(candidate, **own).validate()
 
-    if cost(alloc(0.0)) > left or max(root.values()) == 0.0:
-        note = None if max(root.values()) == 0.0 else \
-            f"budget {plan.budget} is below what the pilot and the fixed regions take"
-        return alloc(0.0), note
-    lo, hi = 0.0, 1.0
-    while cost(alloc(hi)) <= left and hi < 1e12:
-        lo, hi = hi, hi * 2
-    for _ in range(64):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if cost(alloc(mid)) <= left else (lo, mid)
-    return alloc(lo), None
+
+def _region_statistics(rid: int, o: RenderOptions, pixels: np.ndarray,
+                       pilot: _Pilot) -> tuple[float, float]:
+    """A region's mean per-sample relative variance and seconds per sample with options o,
+    from the pilot (o are the pilot's options: every pixel of the region) or the trial (o
+    are a candidate's: the region's trial pixels, else all trial pixels); options neither
+    measured are taken to behave as the pilot's."""
+    cands = [t.options for t in pilot.trials]
+    if o == pilot.options or o not in cands:
+        return float(pilot.per_sample_relvar[pixels].mean()), pilot.seconds_per_sample
+    t = pilot.trials[cands.index(o)]
+    where = np.isin(pilot.trial_pixels, pixels)
+    a = t.per_sample_relvar[where] if where.any() else t.per_sample_relvar
+    return float(a.mean()), t.seconds_per_sample
+
+
+def _budget(plan: Plan, opts: dict, groups: dict, pilot: _Pilot | None, default_spp: int,
+            done_samples: int, num_pixels: int):
+    """Per rendered region: spp, the pilot samples it keeps, its least spp; the statistics
+    that shared out the budget among the "auto" spp regions; a note if it did not fit."""
+    spp_of, reused, floors = {}, {}, {}
+    for rid, r in plan.regions.items():
+        if r.constant:
+            continue
+        # The pilot's samples are this region's first samples if it renders as the pilot.
+        reuse = (pilot is not None and opts.get(rid) == pilot.options and r.seed_offset == 0)
+        n = default_spp if r.spp is None else r.spp
+        if n != "auto":
+            reuse = reuse and n >= pilot.spp
+        floors[rid] = pilot.spp if reuse else 1
+        reused[rid] = pilot.spp if reuse else 0
+        spp_of[rid] = n
+    note, stats = None, {}
+    auto = [rid for rid, n in spp_of.items() if n == "auto" and rid in groups]
+    if auto:
+        fixed = done_samples + sum(len(groups.get(rid, ())) * (n - reused[rid])
+                                   for rid, n in spp_of.items() if n != "auto")
+        stats = {rid: _region_statistics(rid, opts[rid], groups[rid], pilot) for rid in auto}
+        n_auto, fits = allocate({rid: len(groups[rid]) for rid in auto},
+                                {rid: a for rid, (a, _) in stats.items()},
+                                {rid: c for rid, (_, c) in stats.items()},
+                                floors, reused, plan.budget * num_pixels - fixed)
+        if not fits:
+            note = f"budget {plan.budget} is below what the pilot and the fixed regions take"
+        spp_of.update(n_auto)
+    for rid, n in spp_of.items():   # regions with no pixels
+        if n == "auto":
+            spp_of[rid] = floors[rid]
+    return spp_of, reused, floors, stats, note
 
 
 def render_selective(scene: Scene, plan: Plan | str | os.PathLike, seed: int = 0,
@@ -229,56 +438,40 @@ def render_selective(scene: Scene, plan: Plan | str | os.PathLike, seed: int = 0
     # Everything that can be checked without rendering is checked before the first pass.
     if not isinstance(plan.map, VarianceMap):
         region_map = plan.region_map(w, h)
-    opts = {rid: r.options(base) for rid, r in plan.regions.items() if not r.constant}
+    opts = {rid: r.options(base) for rid, r in plan.regions.items()
+            if not r.constant and r.estimator != AUTO}
     ds = _device_scene(scene, device, device_scene)
     renderers = _Renderers(scene, ds)
     acc = Accumulator(num_pixels)
-    pilot_record = pilot_acc = popts = None
+    pilot = None
     done_samples = 0
     if isinstance(plan.map, VarianceMap):
-        vm = plan.map
-        popts = plan.default_options(base)
-        if vm.estimator is not None:
-            popts = popts.with_(estimator=vm.estimator)
-        pr = renderers.get(popts.validate())
-        pilot_acc = Accumulator(num_pixels)
-        pj = _Job(-1, pr, pr.all_pixels, vm.pilot_spp, seed,
-                  pass_size or pr.default_pass_size(num_pixels))
-        bar = Progress(vm.pilot_spp * num_pixels, unit="pilot samples", enabled=progress)
-        _, done_samples = _render_jobs([pj], pilot_acc, bar, wall0, None)
-        bar.close()
-        relvar = relative_variance(pilot_acc.mean(), pilot_acc.variance_of_mean())
-        region_map = variance_map(relvar.reshape(h, w), vm.quantiles, vm.smooth)
-        cuts = np.quantile(box_filter(relvar.reshape(h, w), vm.smooth), list(vm.quantiles))
-        pilot_record = {"estimator": popts.estimator, "spp": vm.pilot_spp,
-                        "samples": done_samples, "kernel_seconds": pj.kernel_seconds,
-                        "seconds": pj.seconds, "shadow_rays_traced": pj.shadow_rays,
-                        "quantiles": list(vm.quantiles), "smooth": vm.smooth,
-                        "thresholds": [float(t) for t in cuts]}
+        pilot = _variance_pilot(scene, plan, base, renderers, seed, pass_size, progress, wall0)
+        region_map, done_samples = pilot.region_map, pilot.samples
     groups = _group(region_map)
-
-    # Per region: spp, and whether the pilot's samples are this region's first samples.
-    spp_of, reused, floors = {}, {}, {}
-    for rid, r in plan.regions.items():
-        if r.constant:
-            continue
-        reuse = (pilot_acc is not None and opts[rid] == popts and r.seed_offset == 0)
-        n = default_spp if r.spp is None else r.spp
-        if n != "auto":
-            reuse = reuse and n >= plan.map.pilot_spp
-        floors[rid] = plan.map.pilot_spp if reuse else 1
-        reused[rid] = plan.map.pilot_spp if reuse else 0
-        spp_of[rid] = n
-    note = None
-    if any(n == "auto" for n in spp_of.values()):
-        fixed = done_samples + sum(len(groups.get(rid, ())) * (n - reused[rid])
-                                   for rid, n in spp_of.items() if n != "auto")
-        auto, note = _auto_spp(plan, groups, relvar * plan.map.pilot_spp, fixed, floors,
-                               reused, num_pixels)
-        spp_of.update(auto)
-        for rid, n in spp_of.items():   # regions with no pixels
-            if n == "auto":
-                spp_of[rid] = floors[rid]
+    if pilot is not None:
+        # Auto estimators: first every auto region with the pilot's options (whose samples
+        # it would keep), to know each region's spp; then a region switches to another
+        # candidate only where that is better for the time the region would have spent.
+        auto_est = [rid for rid, r in plan.regions.items()
+                    if not r.constant and r.estimator == AUTO]
+        praw = (pilot.trial_raw[[t.options for t in pilot.trials].index(pilot.options)]
+                if pilot.options in [t.options for t in pilot.trials]
+                else {"estimator": pilot.options.estimator})
+        for rid in auto_est:
+            opts[rid] = _auto_options(plan.regions[rid], pilot.options, praw)
+        spp_of, reused, floors, stats, note = _budget(plan, opts, groups, pilot, default_spp,
+                                                      done_samples, num_pixels)
+        choices = _choose_auto_estimators(plan, pilot, opts, spp_of)
+        spp_of, reused, floors, stats, note = _budget(plan, opts, groups, pilot, default_spp,
+                                                      done_samples, num_pixels)
+        for rid, st in stats.items():
+            choices.setdefault(rid, {}).update(relvar_per_sample=st[0],
+                                               seconds_per_sample=st[1])
+    else:
+        spp_of, reused, floors, _, note = _budget(plan, opts, groups, None, default_spp, 0,
+                                                  num_pixels)
+        choices = {}
 
     jobs, records = [], []
     for rid in sorted(plan.regions):
@@ -291,9 +484,13 @@ def render_selective(scene: Scene, plan: Plan | str | os.PathLike, seed: int = 0
                        kernel_seconds=0.0, seconds=0.0, shadow_rays_traced=0, passes=0)
             records.append(rec)
             continue
-        rec.update(_options_record(scene, opts[rid]))
+        if rid not in opts:     # an auto estimator in a region the map does not use
+            opts[rid] = pilot.options if pilot else base
+        rec.update(renderers.record(opts[rid]))
         rec.update(spp_requested=int(spp_of[rid]), seed=(seed + r.seed_offset) % 2**32,
                    reused_pilot_spp=0)
+        if rid in choices:
+            rec["allocation"] = choices[rid]
         records.append(rec)
         if not len(pixels):
             continue   # no program is built for a region the map does not use
@@ -302,11 +499,11 @@ def render_selective(scene: Scene, plan: Plan | str | os.PathLike, seed: int = 0
                    pass_size or rend.default_pass_size(len(pixels)))
         if reused[rid]:
             for name in ("sum", "sum_sq", "count"):
-                getattr(acc, name)[pixels] = getattr(pilot_acc, name)[pixels]
+                getattr(acc, name)[pixels] = getattr(pilot.acc, name)[pixels]
             job.done = rec["reused_pilot_spp"] = reused[rid]
         jobs.append(job)
-    if pilot_acc is not None:
-        acc.nonfinite += pilot_acc.nonfinite
+    if pilot is not None:
+        acc.nonfinite += pilot.acc.nonfinite
 
     total = sum((j.spp - j.done) * len(j.pixels) for j in jobs)
     bar = Progress(total, unit="samples", enabled=progress)
@@ -330,12 +527,13 @@ def render_selective(scene: Scene, plan: Plan | str | os.PathLike, seed: int = 0
                    seconds=j.seconds if j else 0.0,
                    shadow_rays_traced=j.shadow_rays if j else 0, passes=j.passes if j else 0)
     wall = time.perf_counter() - wall0
+    pilot_record = pilot.record if pilot else None
     meta = _metadata(scene, ds, list(renderers.by_options.values()), records, acc, seed, wall,
                      partial, plan=plan.name, map_source=_map_source(plan), pilot=pilot_record,
                      budget=plan.budget, notes=[note] if note else [])
     if pass_size is not None:
         meta["pass_size"] = pass_size
-    # Samples rendered, as opposed to kept: the pilot's count once, in full.
+    # Samples rendered, as opposed to kept: the pilot's (and its trial's) once, in full.
     meta["rendered_samples"] = done_samples + sum((j.done - reused[j.rid]) * len(j.pixels)
                                                   for j in jobs)
     if pilot_record is not None:
@@ -432,7 +630,7 @@ def render_adaptive(scene: Scene, target: float, options: RenderOptions | str | 
     var = acc.variance_of_mean().reshape(h, w, 3)
     err = relative_error(mean, var, dilate)
     region_map = level_of.reshape(h, w)
-    opts = _options_record(scene, rend.options)
+    opts = _options_record(scene, rend.options, rend.spec)
     records = []
     for li, n in enumerate(levels[:len(rounds)]):
         pixels = int((level_of == li).sum())
