@@ -7,8 +7,9 @@ Cycles). Writes DIR/results.json and DIR/results.md.
 
 Each figure is a median over repeats; each comparison is a ratio taken in the same run.
 A section is a module of benchmarks/ with `run(quick: bool) -> dict` (see bench_common.py
-for the dict); a module with only `main(argv)` is called with `-o DIR/SECTION` (and
-`--quick`), its printed output and the markdown it writes kept. A section whose module is
+for the dict; a `run` that takes `out_dir` gets DIR/SECTION for files of its own); a module
+with only `main(argv)` is called with `-o DIR/SECTION` (and `--quick`, which it must
+accept to run in a quick run), its printed output and the markdown it writes kept. A section whose module is
 missing, whose peer is not installed, or that fails is named in the report with the reason;
 the others still run.
 """
@@ -18,6 +19,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import importlib
+import inspect
 import io
 import json
 import sys
@@ -56,13 +58,19 @@ def _call_main(mod, name: str, quick: bool, out_dir: Path) -> dict:
     sub = out_dir / name
     sub.mkdir(parents=True, exist_ok=True)
     argv = ["-o", str(sub)] + (["--quick"] if quick else [])
-    buf = io.StringIO()
+    buf, err = io.StringIO(), io.StringIO()
     try:
-        with contextlib.redirect_stdout(buf):
+        with contextlib.redirect_stdout(buf), contextlib.redirect_stderr(err):
             rc = mod.main(argv)
     except SystemExit as e:   # argparse refusing the arguments
         rc = e.code
     printed = buf.getvalue()
+    if rc == 2 and "unrecognized arguments: --quick" in err.getvalue():
+        # Its full run is not a quick one: name it rather than run it for minutes.
+        return {"title": name.replace("_", " "), "rows": [], "notes": [],
+                "status": "not available",
+                "unavailable": [f"{name}: benchmarks/{SECTIONS[name]}.py has no run(quick) and "
+                                "its main() takes no --quick; run it alone, or without --quick"]}
     notes = [f"run through its main({' '.join(argv)}); exit status {rc}"]
     markdown = [p.read_text() for p in sorted(sub.glob("*.md"))]
     result = {"title": name.replace("_", " "), "rows": [], "notes": notes, "unavailable": [],
@@ -81,7 +89,9 @@ def run_section(name: str, quick: bool, out_dir: Path, options: dict) -> dict:
     t0 = time.perf_counter()
     try:
         if hasattr(mod, "run"):
-            kwargs = options.get(name, {})
+            kwargs = dict(options.get(name, {}))
+            if "out_dir" in inspect.signature(mod.run).parameters:   # files of its own
+                kwargs["out_dir"] = out_dir / name
             result = mod.run(quick, **kwargs)
         elif hasattr(mod, "main"):
             result = _call_main(mod, name, quick, out_dir)
