@@ -51,18 +51,19 @@ typedef struct {
     int pad;
 } AliasEntry;
 
-/* A node of the light BVH (Conty Estevez & Kulla 2018, as pbrt-v4's BVHLightSampler). */
+/* A node of the light BVH (Conty Estevez & Kulla 2018, as pbrt-v4's BVHLightSampler), 48
+ * bytes; siblings are adjacent, so the two children the descent evaluates together are one
+ * 96-byte read. The bounding sphere (not pbrt's box) is what the importance uses, computed on
+ * the host, so the device does not recompute a centre and a radius at every visit. */
 typedef struct {
-    float bmin[3];
+    float centre[3];    /* bounding sphere of the lights below: contains their box */
+    float radius;
+    float w[3];         /* normal cone axis: every light's normal is within theta_o of w */
     float phi;          /* emitted power (luminance) of the lights below */
-    float bmax[3];
-    float cos_theta_o;  /* normal cone: every light's normal is within theta_o of w */
-    float w[3];
-    float cos_theta_e;  /* emission spread beyond the normal (pi/2 for diffuse area lights) */
+    float cos_theta_o;
+    float sin_theta_o;
     int child;          /* interior: first child (the second is child + 1); leaf: light index */
     int is_leaf;
-    int pad0;
-    int pad1;
 } LightTreeNode;
 
 /* "No light": the explicit sentinel a light sampler returns with pmf 0. */

@@ -27,11 +27,10 @@ CAMERA_DTYPE = np.dtype([("origin", "<f4", (3,)), ("tan_x", "<f4"),
 
 ALIAS_DTYPE = np.dtype([("prob", "<f4"), ("alias", "<i4"), ("pmf", "<f4"), ("pad", "<i4")])
 
-LIGHT_TREE_NODE_DTYPE = np.dtype([("bmin", "<f4", (3,)), ("phi", "<f4"),
-                                  ("bmax", "<f4", (3,)), ("cos_theta_o", "<f4"),
-                                  ("w", "<f4", (3,)), ("cos_theta_e", "<f4"),
-                                  ("child", "<i4"), ("is_leaf", "<i4"),
-                                  ("pad0", "<i4"), ("pad1", "<i4")])
+LIGHT_TREE_NODE_DTYPE = np.dtype([("centre", "<f4", (3,)), ("radius", "<f4"),
+                                  ("w", "<f4", (3,)), ("phi", "<f4"),
+                                  ("cos_theta_o", "<f4"), ("sin_theta_o", "<f4"),
+                                  ("child", "<i4"), ("is_leaf", "<i4")])
 
 # struct name in cl/types.cl -> dtype, for the layout test
 STRUCTS = {"BVHNode": BVH_NODE_DTYPE, "Light": LIGHT_DTYPE, "Material": MATERIAL_DTYPE,

@@ -2,17 +2,18 @@
 2018, "Importance Sampling of Many Lights with Adaptive Tree Splitting"; the facts and
 formulas of pbrt-v4's BVHLightSampler and LightBounds). cl/estimators/tree.cl walks it.
 
-Layout (LIGHT_TREE_NODE_DTYPE, cl/types.cl's LightTreeNode, 64 bytes a node):
+Layout (LIGHT_TREE_NODE_DTYPE, cl/types.cl's LightTreeNode, 48 bytes a node):
 
 - node 0 is the root; an interior node has ``is_leaf = 0`` and children ``child`` and
-  ``child + 1`` (siblings are adjacent); a leaf has ``is_leaf = 1`` and ``child`` = the index
-  of its one light in `Lights`;
-- every node bounds the lights below it: a box (``bmin``, ``bmax``), their power ``phi``
-  (luminance, buffers.light_power) and a normal cone (axis ``w``, ``cos_theta_o``: every
-  light's normal lies within theta_o of w) with the emission spread ``cos_theta_e`` beyond it
-  (cos(pi/2) = 0: one-sided diffuse area lights and point lights both emit over a hemisphere
-  around each direction of their cone; a point light's cone is the whole sphere,
-  cos_theta_o = -1);
+  ``child + 1`` (siblings are adjacent: the device reads and evaluates them together); a leaf
+  has ``is_leaf = 1`` and ``child`` = the index of its one light in `Lights`;
+- every node bounds the lights below it: a sphere (``centre``, ``radius``: the bounding
+  sphere of their box, see bounding_spheres), their power ``phi`` (luminance,
+  buffers.light_power) and a normal cone (axis ``w``, ``cos_theta_o`` and ``sin_theta_o``:
+  every light's normal lies within theta_o of w) with the emission spread theta_e = pi/2
+  beyond it, the same for every node (cl/estimators/tree.cl's TREE_COS_THETA_E: one-sided
+  diffuse area lights and point lights both emit over a hemisphere around each direction of
+  their cone; a point light's cone is the whole sphere, cos_theta_o = -1);
 - ``trails[l]`` holds the path from the root to light l's leaf: bit d is 1 where the path
   takes the second child at depth d. The depth is at most 63 (DEPTH_LIMIT), so bit 63 of a
   real trail is always 0; lights of zero (or non-finite) power are left out of the tree, since
@@ -26,7 +27,8 @@ float64 sum of its children's, `LightTree.phi64`; its cone pbrt's DirectionCone 
 theirs), then stored as float32: cos_theta_o rounded down (a wider cone), phi kept in
 [FLT_MIN, FLT_MAX] so that no node of the tree has power 0 or infinity. Boxes are rounded
 outward (np.nextafter) to float32 at the leaves and united in float32, which is exact and the
-same as rounding the float64 union outward. Light geometry is taken from the float32 values
+same as rounding the float64 union outward; each box's sphere contains it exactly (float32
+centre, radius rounded up from float64). Light geometry is taken from the float32 values
 the device holds (buffers.light_records): leaf boxes contain the device's light and leaf
 normals are its normal bit for bit.
 
@@ -74,6 +76,7 @@ _SEG_CHUNK = 1 << 13                    # nodes binned together at most
 _LIGHT_CHUNK = 1 << 19                  # lights binned together (soft limit)
 _F32_MIN = float(np.finfo(np.float32).tiny)
 _F32_MAX = float(np.finfo(np.float32).max)
+_FLT_EPS = float(np.finfo(np.float32).eps)
 
 
 @dataclass
@@ -228,6 +231,28 @@ def _round_up_f32(x):
     return np.where(y.astype(np.float64) < x, np.nextafter(y, np.float32(np.inf)), y)
 
 
+def _sin_of_cos(cos_o):
+    """float32 sine of the angles whose float32 cosines are cos_o, from float64."""
+    c = np.asarray(cos_o, np.float64)
+    return np.sqrt(np.maximum((1.0 - c) * (1.0 + c), 0.0)).astype(np.float32)
+
+
+def bounding_spheres(bmin, bmax):
+    """The spheres the device bounds nodes by, from float32 boxes (K, 3): centre (K, 3) float32
+    (the box centre, rounded), radius (K,) float32 such that the sphere contains the box
+    exactly: the float64 distance from the float32 centre to the farthest corner, widened by
+    4 float32 ulps of the box's largest coordinate (so that points the device computes on a
+    light, p + a e1 + b e2 in float32, are inside too) and rounded up."""
+    lo = np.asarray(bmin, np.float32).astype(np.float64)
+    hi = np.asarray(bmax, np.float32).astype(np.float64)
+    centre = (0.5 * (lo + hi)).astype(np.float32)
+    c = centre.astype(np.float64)
+    half = np.maximum(c - lo, hi - c)
+    mag = np.maximum(np.abs(lo), np.abs(hi)).max(axis=-1)
+    r = np.sqrt(np.einsum("...i,...i->...", half, half)) * (1.0 + 1e-12) + 4.0 * _FLT_EPS * mag
+    return centre, _round_up_f32(r)
+
+
 def _dummy_tree(trails):
     nodes = np.zeros(1, LIGHT_TREE_NODE_DTYPE)
     nodes["w"] = (0.0, 0.0, 1.0)
@@ -357,9 +382,10 @@ def build_light_tree(lights: Lights, buckets: int = BUCKETS) -> LightTree:
     trails[idx[pos]] = node_trail[lf]
     del node_trail
     # Boxes in float32 rounded outward at the leaves; a union of those is exact, and equal to
-    # rounding the float64 union outward (rounding is monotone).
-    nodes = np.zeros(num_nodes, LIGHT_TREE_NODE_DTYPE)
-    bmin, bmax = nodes["bmin"], nodes["bmax"]     # views
+    # rounding the float64 union outward (rounding is monotone). The device gets each box's
+    # bounding sphere.
+    bmin = np.empty((num_nodes, 3), np.float32)
+    bmax = np.empty((num_nodes, 3), np.float32)
     bmin[lf] = _round_down_f32(lo[:, pos]).T
     bmax[lf] = _round_up_f32(hi[:, pos]).T
     nw = np.empty((3, num_nodes))
@@ -376,11 +402,15 @@ def build_light_tree(lights: Lights, buckets: int = BUCKETS) -> LightTree:
         nw[:, nd], nth[nd] = cone_union(nw[:, a], nth[a], nw[:, b], nth[b])
     child[lf] = idx[pos]                          # leaves name their light
 
+    nodes = np.zeros(num_nodes, LIGHT_TREE_NODE_DTYPE)
+    nodes["centre"], nodes["radius"] = bounding_spheres(bmin, bmax)
+    del bmin, bmax
     nodes["phi"] = np.clip(nphi, _F32_MIN, _F32_MAX).astype(np.float32)
     nodes["w"] = nw.T.astype(np.float32)
     del nw
-    nodes["cos_theta_o"] = np.clip(_round_down_f32(np.cos(nth)), -1.0, 1.0)
-    nodes["cos_theta_e"] = 0.0                    # cos(THETA_E)
+    cos_o = np.clip(_round_down_f32(np.cos(nth)), -1.0, 1.0)
+    nodes["cos_theta_o"] = cos_o
+    nodes["sin_theta_o"] = _sin_of_cos(cos_o)
     nodes["child"] = child
     nodes["is_leaf"] = is_leaf
     return LightTree(nodes, trails, depth, nphi)
@@ -526,29 +556,24 @@ def _best_splits(dat, count, B):
 # Reference of the device's node importance (cl/estimators/tree.cl), for tests
 
 TREE_SIN_SLACK = 1.0e-4      # as in tree.cl
-_FLT_EPS = float(np.finfo(np.float32).eps)
+TREE_COS_THETA_E = 0.0       # as in tree.cl: cos(THETA_E)
 
 
 def node_importance(nodes: np.ndarray, p, n) -> np.ndarray:
-    """float64 reference of light_bounds_importance in cl/estimators/tree.cl: the importance
-    of each node (LIGHT_TREE_NODE_DTYPE, (K,)) at each shading point p (P, 3) with normal n
-    (P, 3), as (P, K); the same formulas, slack and clamps, without float32 rounding."""
+    """float64 reference of tree_importance2 in cl/estimators/tree.cl: the importance of each
+    node (LIGHT_TREE_NODE_DTYPE, (K,)) at each shading point p (P, 3) with normal n (P, 3), as
+    (P, K); the same formulas, slack and clamps, without float32 rounding."""
     p = np.asarray(p, np.float64).reshape(-1, 1, 3)
     n = np.asarray(n, np.float64).reshape(-1, 1, 3)
-    bmin = nodes["bmin"].astype(np.float64)
-    bmax = nodes["bmax"].astype(np.float64)
-    pc = 0.5 * (bmin + bmax)
-    v = p - pc                                                    # (P, K, 3)
+    v = p - nodes["centre"].astype(np.float64)                    # (P, K, 3)
+    r = nodes["radius"].astype(np.float64)
     d2 = np.einsum("...i,...i->...", v, v)
-    r = 0.5 * np.linalg.norm(bmax - bmin, axis=-1)
     d2c = np.maximum(np.maximum(d2, r), _F32_MIN)
-    mag = np.maximum(np.maximum(np.abs(bmin), np.abs(bmax)).max(axis=-1), np.abs(p).max(axis=-1))
-    rc = r * (1 + 4 * _FLT_EPS) + 8 * _FLT_EPS * mag
     d = np.sqrt(d2)
-    outside = rc < d
+    outside = r < d
     with np.errstate(divide="ignore", invalid="ignore"):
-        sin_b = np.where(outside, np.minimum(rc / d + TREE_SIN_SLACK, 1.0), 0.0)
         inv_d = np.where(d > 0, 1.0 / d, 0.0)
+        sin_b = np.where(outside, np.minimum(r * inv_d + TREE_SIN_SLACK, 1.0), 0.0)
     cos_b = np.where(outside, np.sqrt(np.maximum((1 - sin_b) * (1 + sin_b), 0.0)), -1.0)
 
     def sub(sa, ca, sb, cb):
@@ -558,7 +583,7 @@ def node_importance(nodes: np.ndarray, p, n) -> np.ndarray:
 
     w = nodes["w"].astype(np.float64)
     cos_o = nodes["cos_theta_o"].astype(np.float64)
-    sin_o = np.sqrt(np.maximum((1 - cos_o) * (1 + cos_o), 0.0))
+    sin_o = nodes["sin_theta_o"].astype(np.float64)
     cos_w = np.einsum("...i,...i->...", w, v) * inv_d
     sin_w = np.linalg.norm(np.cross(w, v), axis=-1) * inv_d
     cos_x, sin_x = sub(sin_w, cos_w, sin_o, cos_o)
@@ -568,4 +593,4 @@ def node_importance(nodes: np.ndarray, p, n) -> np.ndarray:
     cos_ip, _ = sub(sin_i, cos_i, sin_b, cos_b)
     imp = nodes["phi"].astype(np.float64) * cos_p / d2c * cos_ip
     imp = np.clip(imp, _F32_MIN, _F32_MAX)
-    return np.where((cos_p > nodes["cos_theta_e"]) & (cos_ip > 0), imp, 0.0)
+    return np.where((cos_p > TREE_COS_THETA_E) & (cos_ip > 0), imp, 0.0)

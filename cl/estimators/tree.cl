@@ -23,6 +23,10 @@
 
 #define TREE_MAX_DEPTH 64
 
+/* cos(theta_e) of every node: the lights here (one-sided diffuse area lights, point lights)
+ * all emit over pi/2 beyond each direction of their normal cone (lighttree.THETA_E). */
+#define TREE_COS_THETA_E 0.0f
+
 /* The importance arithmetic is compiled without contraction into fused multiply-adds
  * (FP_CONTRACT OFF in each function below), so that it rounds the same wherever it is
  * inlined: sample and pmf must compute the very same probabilities. */
@@ -32,9 +36,11 @@
  * of the angles (normals and cones stored in float32, products of sines and cosines, the
  * sign tests at exactly pi/2) errs by ~1e-6 rad; 1e-4 covers that with a wide margin, at the
  * price of keeping a negligible sliver exact bounds would cull. (pbrt relies on cos(pi/2) in
- * float being -4e-8 instead, which covers only the exactly-grazing case.) Errors that grow
- * with the coordinates' magnitude (the rounded box centre) are covered by widening the
- * sphere's radius by a few ulps of the largest coordinate. */
+ * float being -4e-8 instead, which covers only the exactly-grazing case.) The errors that
+ * grow with the coordinates' magnitude are the host's: each node's sphere (centre rounded to
+ * float32, radius rounded up from float64 and widened by a few ulps of the node's largest
+ * coordinate, lighttree.bounding_spheres) contains its box exactly, so on the device only
+ * p - centre rounds, relatively to the distance. */
 #ifndef TREE_SIN_SLACK
 #define TREE_SIN_SLACK 1.0e-4f
 #endif
@@ -44,24 +50,50 @@ typedef struct {
     int small;   /* 0: the first child, 1: the second */
 } TreeSplit;
 
+/* Two nodes' bounds, one per lane: the two children of a node are evaluated together in
+ * float2 arithmetic (half the instructions of two scalar evaluations on a CPU's SIMD). */
+typedef struct {
+    float2 cx, cy, cz, r;        /* bounding sphere */
+    float2 wx, wy, wz;           /* normal cone axis */
+    float2 cos_o, sin_o;         /* normal cone half-angle */
+    float2 phi;                  /* power */
+} TreeBounds2;
+
+/* Nodes a (lane x) and b (lane y). */
+inline TreeBounds2 tree_bounds2(global const LightTreeNode *a, global const LightTreeNode *b)
+{
+    TreeBounds2 t;
+    t.cx = (float2)(a->centre[0], b->centre[0]);
+    t.cy = (float2)(a->centre[1], b->centre[1]);
+    t.cz = (float2)(a->centre[2], b->centre[2]);
+    t.r = (float2)(a->radius, b->radius);
+    t.wx = (float2)(a->w[0], b->w[0]);
+    t.wy = (float2)(a->w[1], b->w[1]);
+    t.wz = (float2)(a->w[2], b->w[2]);
+    t.cos_o = (float2)(a->cos_theta_o, b->cos_theta_o);
+    t.sin_o = (float2)(a->sin_theta_o, b->sin_theta_o);
+    t.phi = (float2)(a->phi, b->phi);
+    return t;
+}
+
 /* cos(max(0, a - b)) and sin(max(0, a - b)) of angles a, b in [0, pi] given by sine and cosine. */
-inline float tree_cos_sub_clamped(float sin_a, float cos_a, float sin_b, float cos_b)
+inline float2 tree_cos_sub_clamped(float2 sin_a, float2 cos_a, float2 sin_b, float2 cos_b)
 {
     #pragma OPENCL FP_CONTRACT OFF
-    return cos_a > cos_b ? 1.0f : cos_a * cos_b + sin_a * sin_b;
+    return select(cos_a * cos_b + sin_a * sin_b, (float2)(1.0f), cos_a > cos_b);
 }
 
-inline float tree_sin_sub_clamped(float sin_a, float cos_a, float sin_b, float cos_b)
+inline float2 tree_sin_sub_clamped(float2 sin_a, float2 cos_a, float2 sin_b, float2 cos_b)
 {
     #pragma OPENCL FP_CONTRACT OFF
-    return cos_a > cos_b ? 0.0f : sin_a * cos_b - cos_a * sin_b;
+    return select(sin_a * cos_b - cos_a * sin_b, (float2)(0.0f), cos_a > cos_b);
 }
 
-/* pbrt-v4's LightBounds::Importance of a node at the shading point (p, n), for one-sided
+/* pbrt-v4's LightBounds::Importance of two nodes at the shading point (p, n), for one-sided
  * Lambertian receivers: phi cos(theta') / d^2 times cos(max(0, theta_i - theta_b)), where
- * - d^2 is the squared distance to the box centre, clamped below by half the box diagonal's
- *   length (as pbrt);
- * - theta_b is the half-angle of the cone of directions from p to the box's bounding sphere
+ * - d^2 is the squared distance to the sphere's centre, clamped below by its radius (as pbrt
+ *   clamps by half the box diagonal);
+ * - theta_b is the half-angle of the cone of directions from p to the bounding sphere
  *   (pi, no angular bound, when p is inside it);
  * - theta' = max(0, theta_w - theta_o - theta_b), theta_w the angle between the node's normal
  *   axis w and the direction from the centre to p: 0 importance when cos(theta') is at most
@@ -69,63 +101,58 @@ inline float tree_sin_sub_clamped(float sin_a, float cos_a, float sin_b, float c
  * - theta_i the angle between n and the direction from p to the centre: the *signed* cosine
  *   (not pbrt's |cos|, our receivers reflect on their normal's side only), so a node whose
  *   whole bounding sphere is below p's horizon has importance 0.
- * The result is positive (at least FLT_MIN, at most FLT_MAX) wherever it is not culled. */
-float light_bounds_importance(global const LightTreeNode *node, float3 p, float3 n)
+ * Sines of the angles between vectors come from cross products, not sqrt(1 - cos^2), which
+ * would err by ~3e-4 rad near 0 and pi. Each result is positive (at least FLT_MIN, at most
+ * FLT_MAX) wherever it is not culled. */
+inline float2 tree_importance2(const TreeBounds2 *b, float3 p, float3 n)
 {
     #pragma OPENCL FP_CONTRACT OFF
-    float3 bmin = vload3(0, node->bmin);
-    float3 bmax = vload3(0, node->bmax);
-    float3 pc = 0.5f * (bmin + bmax);
-    float3 v = p - pc;                        /* from the centre towards p */
-    float d2 = dot(v, v);
-    float r = 0.5f * length(bmax - bmin);     /* the box's bounding sphere */
-    float d2c = fmax(fmax(d2, r), FLT_MIN);
-    float3 mag3 = fmax(fmax(fabs(bmin), fabs(bmax)), fabs(p));
-    float mag = fmax(fmax(mag3.x, mag3.y), mag3.z);
-    float rc = r * (1.0f + 4.0f * FLT_EPSILON) + 8.0f * FLT_EPSILON * mag;
-    float d = sqrt(d2);
-    float sin_b = 0.0f, cos_b = -1.0f;        /* inside the sphere: every direction */
-    if (rc < d) {
-        sin_b = fmin(rc / d + TREE_SIN_SLACK, 1.0f);
-        cos_b = sqrt(fmax((1.0f - sin_b) * (1.0f + sin_b), 0.0f));
-    }
-    float inv_d = d > 0.0f ? 1.0f / d : 0.0f;
+    float2 vx = p.x - b->cx, vy = p.y - b->cy, vz = p.z - b->cz;  /* from the centre to p */
+    float2 d2 = vx * vx + vy * vy + vz * vz;
+    float2 d2c = fmax(fmax(d2, b->r), FLT_MIN);
+    float2 d = sqrt(d2);
+    float2 inv_d = select((float2)(0.0f), 1.0f / d, d > 0.0f);
+    int2 outside = b->r < d;
+    float2 sin_b = select((float2)(0.0f), fmin(b->r * inv_d + TREE_SIN_SLACK, 1.0f), outside);
+    float2 cos_b = select((float2)(-1.0f), sqrt(fmax((1.0f - sin_b) * (1.0f + sin_b), 0.0f)),
+                          outside);       /* inside the sphere: every direction */
 
     /* Emitter side: theta' = max(0, theta_w - theta_o - theta_b). */
-    float3 w = vload3(0, node->w);
-    float cos_o = node->cos_theta_o;
-    float sin_o = sqrt(fmax((1.0f - cos_o) * (1.0f + cos_o), 0.0f));
-    float cos_w = dot(w, v) * inv_d;
-    float sin_w = length(cross(w, v)) * inv_d;
-    float cos_x = tree_cos_sub_clamped(sin_w, cos_w, sin_o, cos_o);
-    float sin_x = tree_sin_sub_clamped(sin_w, cos_w, sin_o, cos_o);
-    float cos_p = tree_cos_sub_clamped(sin_x, cos_x, sin_b, cos_b);
-    if (!(cos_p > node->cos_theta_e))
-        return 0.0f;
+    float2 cos_w = (b->wx * vx + b->wy * vy + b->wz * vz) * inv_d;
+    float2 ux = b->wy * vz - b->wz * vy, uy = b->wz * vx - b->wx * vz, uz = b->wx * vy - b->wy * vx;
+    float2 sin_w = sqrt(ux * ux + uy * uy + uz * uz) * inv_d;
+    float2 cos_x = tree_cos_sub_clamped(sin_w, cos_w, b->sin_o, b->cos_o);
+    float2 sin_x = tree_sin_sub_clamped(sin_w, cos_w, b->sin_o, b->cos_o);
+    float2 cos_p = tree_cos_sub_clamped(sin_x, cos_x, sin_b, cos_b);
 
     /* Receiver side: cos(max(0, theta_i - theta_b)), signed. */
-    float cos_i = -dot(n, v) * inv_d;
-    float sin_i = length(cross(n, v)) * inv_d;
-    float cos_ip = tree_cos_sub_clamped(sin_i, cos_i, sin_b, cos_b);
-    if (!(cos_ip > 0.0f))
-        return 0.0f;
+    float2 cos_i = -(n.x * vx + n.y * vy + n.z * vz) * inv_d;
+    float2 tx = n.y * vz - n.z * vy, ty = n.z * vx - n.x * vz, tz = n.x * vy - n.y * vx;
+    float2 sin_i = sqrt(tx * tx + ty * ty + tz * tz) * inv_d;
+    float2 cos_ip = tree_cos_sub_clamped(sin_i, cos_i, sin_b, cos_b);
 
-    float importance = node->phi * cos_p / d2c * cos_ip;
-    return fmin(fmax(importance, FLT_MIN), FLT_MAX);
+    float2 importance = fmin(fmax(b->phi * cos_p / d2c * cos_ip, FLT_MIN), FLT_MAX);
+    return select((float2)(0.0f), importance, (cos_p > TREE_COS_THETA_E) & (cos_ip > 0.0f));
+}
+
+/* The importance of one node (both lanes the same node). */
+inline float light_bounds_importance(global const LightTreeNode *node, float3 p, float3 n)
+{
+    TreeBounds2 b = tree_bounds2(node, node);
+    return tree_importance2(&b, p, n).x;
 }
 
 /* The choice between the children first and first + 1 at the shading point: by their
  * importances, or by their powers where both importances are 0. */
-inline TreeSplit tree_split(const Scene *s, const ShadingPoint *sp, int first)
+inline TreeSplit tree_split(global const LightTreeNode *tree, const ShadingPoint *sp, int first)
 {
     #pragma OPENCL FP_CONTRACT OFF
-    global const LightTreeNode *a = &s->tree[first];
-    global const LightTreeNode *b = &s->tree[first + 1];
-    float ia = light_bounds_importance(a, sp->p, sp->n);
-    float ib = light_bounds_importance(b, sp->p, sp->n);
+    TreeBounds2 b = tree_bounds2(&tree[first], &tree[first + 1]);
+    float2 imp = tree_importance2(&b, sp->p, sp->n);
+    float ia = imp.x, ib = imp.y;
     if (!(ia > 0.0f || ib > 0.0f)) {
-        ia = a->phi;                          /* > 0 for every node of the tree */
-        ib = b->phi;
+        ia = b.phi.x;                         /* > 0 for every node of the tree */
+        ib = b.phi.y;
     }
     TreeSplit t;
     t.small = ia <= ib ? 0 : 1;
@@ -162,7 +189,7 @@ LightChoice light_sampler_sample(const Scene *s, const ShadingPoint *sp, float2 
     int node = 0;
     for (int depth = 0; depth < TREE_MAX_DEPTH && !tree[node].is_leaf; ++depth) {
         int first = tree[node].child;
-        TreeSplit t = tree_split(s, sp, first);
+        TreeSplit t = tree_split(tree, sp, first);
         bool to_small = fixed_choose(&f, t.q);
         pmf *= to_small ? t.q : 1.0f - t.q;
         node = first + (to_small ? t.small : 1 - t.small);
@@ -188,7 +215,7 @@ float light_sampler_pmf(const Scene *s, const ShadingPoint *sp, int light)
     int node = 0;
     for (int depth = 0; depth < TREE_MAX_DEPTH && !tree[node].is_leaf; ++depth) {
         int first = tree[node].child;
-        TreeSplit t = tree_split(s, sp, first);
+        TreeSplit t = tree_split(tree, sp, first);
         int bit = (int)((trail >> depth) & 1ul);
         pmf *= bit == t.small ? t.q : 1.0f - t.q;
         node = first + bit;
