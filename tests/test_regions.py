@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from manylights.errors import ManylightsError
+from manylights.options import RenderOptions
 from manylights.regions import (Disc, MaskMap, Plan, Rect, Region, ShapesMap, VarianceMap,
                                 check_map, foveated_map, load_plan, overlay_borders, read_mask,
                                 rect_map, region_borders, relative_variance, variance_map)
@@ -143,6 +144,9 @@ def test_shipped_plans_load():
     assert isinstance(var.map, VarianceMap) and var.budget > 0
     assert set(var.regions) == set(range(var.map.num_regions))
     assert all(r.spp == "auto" for r in var.regions.values())
+    assert all(r.estimator == "auto" for r in var.regions.values())
+    assert var.map.candidate_options(var.default_options())[0] == RenderOptions("power")
+    assert var.map.candidate_options(var.default_options())[2].candidates == 4
 
 
 def write_plan(tmp_path, text, name="plan.toml"):
@@ -239,3 +243,57 @@ def test_api_plans():
     p = Plan([Region(0), Region(1, estimator="uniform")], defaults={"estimator": "power", "spp": 3})
     assert p.regions[0].estimator == "power" and p.regions[1].estimator == "uniform"
     assert p.regions[0].spp == 3 and p.default_options().estimator == "power"
+
+
+VARIANCE = """
+budget = 16
+[map]
+variance = { pilot_spp = 4, quantiles = [0.5], estimators = ["power", { estimator = "ris", candidates = 4 }] }
+[default]
+estimator = "power"
+spp = "auto"
+[region.0]
+estimator = "auto"
+[region.1]
+"""
+
+
+@pytest.mark.parametrize("edit, key, message", [
+    (("\"power\", {", "\"fast\", {"), "map.variance.estimators[0]", "unknown estimator 'fast'"),
+    (("candidates = 4", "candidates = 4, speed = 1"), "map.variance.estimators[1].speed",
+     "unknown key"),
+    (("candidates = 4", "candidates = 0"), "map.variance.estimators[1]", "candidates must be"),
+    (("{ estimator = \"ris\", candidates = 4 }", "{ candidates = 4 }"),
+     "map.variance.estimators[1]", "needs an estimator"),
+    (("estimators = [", "trial_stride = 0, estimators = ["), "map.variance.trial_stride",
+     "1..64"),
+    (("[\"power\", { estimator = \"ris\", candidates = 4 }]", "[]"),
+     "map.variance.estimators", "expected a list"),
+    (("[region.1]", "[region.1]\nestimator = \"fastest\""), "region.1.estimator",
+     "unknown estimator"),
+])
+def test_variance_plan_estimator_errors(tmp_path, edit, key, message):
+    load_plan(write_plan(tmp_path, VARIANCE))
+    assert edit[0] in VARIANCE
+    p = write_plan(tmp_path, VARIANCE.replace(*edit, 1))
+    with pytest.raises(ManylightsError) as e:
+        load_plan(p)
+    assert str(e.value).startswith(f"{p}: {key}: ") and message in str(e.value), str(e.value)
+
+
+def test_auto_estimator_needs_candidates(tmp_path):
+    text = VARIANCE.replace(', estimators = ["power", { estimator = "ris", candidates = 4 }]', "")
+    with pytest.raises(ManylightsError, match=r"region.0.estimator: \"auto\" needs a variance "
+                                              r"map with estimators"):
+        load_plan(write_plan(tmp_path, text))
+    with pytest.raises(ManylightsError, match=r"region.0.estimator: \"auto\" needs"):
+        Plan([Region(0, estimator="auto")])
+    plan = load_plan(write_plan(tmp_path, VARIANCE))
+    assert plan.regions[0].estimator == "auto" and plan.regions[1].estimator == "power"
+    assert plan.map.estimators == ((("estimator", "power"),),
+                                   (("candidates", 4), ("estimator", "ris")))
+    # A default estimator "auto" leaves the pilot's default to the render's options.
+    d = Plan([Region(0), Region(1)], map=VarianceMap(quantiles=(0.5,), estimators=("power",)),
+             defaults={"estimator": "auto"})
+    assert d.regions[0].estimator == "auto" and d.default_options(RenderOptions("tree")) == \
+        RenderOptions("tree")

@@ -141,6 +141,38 @@ def test_auto_spp_shares_the_budget_by_error(scene, ds):
                             res.region == rid)
 
 
+def test_auto_estimators_every_pixel_equals_a_full_render_with_the_chosen_options(scene, ds):
+    vm = VarianceMap(pilot_spp=4, quantiles=(0.5, 0.9), smooth=1,
+                     estimators=("power", "uniform"), trial_stride=2)
+    plan = Plan([Region(i, estimator="auto", spp="auto") for i in range(3)], map=vm,
+                budget=10, defaults={"estimator": "power"})
+    res = render_selective(scene, plan, seed=5, device_scene=ds)
+    pilot = res.metadata["pilot"]
+    trial_px = (W // 2) * (H // 2)
+    assert pilot["chosen_by"] == "trial" and pilot["trial_pixels"] == trial_px
+    assert [t["label"] for t in pilot["trial"]] == ["power", "uniform"]
+    assert all(t["samples"] == 4 * trial_px and t["seconds_per_sample"] > 0
+               for t in pilot["trial"])
+    # The map is that of a full render with the pilot's estimator (the trial pixels' samples
+    # taken from its trial are the same samples).
+    p = full(scene, ds, RenderOptions(pilot["estimator"]), 4, 5)
+    from manylights.regions import variance_map
+    assert np.array_equal(res.region,
+                          variance_map(relative_variance(p.mean, p.variance), (0.5, 0.9), 1))
+    for rec in res.regions:
+        assert rec["allocation"]["chosen"] == rec["estimator"]
+        assert rec["reused_pilot_spp"] == (4 if rec["estimator"] == pilot["estimator"] else 0)
+        assert_pixels_equal(res, full(scene, ds, RenderOptions(rec["estimator"]), rec["spp"], 5),
+                            res.region == rec["id"])
+    # Each sample rendered counted once: both trials, the pilot less its trial's pixels, and
+    # what the regions add to what they kept. The budget counts them all.
+    rendered = (2 * trial_px * 4 + (W * H - trial_px) * 4
+                + sum(r["pixels"] * (r["spp"] - r["reused_pilot_spp"]) for r in res.regions))
+    assert res.metadata["rendered_samples"] == rendered
+    assert abs(rendered - 10 * W * H) <= 0.03 * 10 * W * H
+    assert res.metadata["nonfinite_samples"] == 0
+
+
 def test_adaptive_pixels_equal_full_renders_at_their_final_spp(scene, ds):
     target = 0.12
     res = render_adaptive(scene, target, "power", seed=4, pilot_spp=4, max_spp=32,
