@@ -43,6 +43,24 @@ def timed_median(fn, repeats: int, warmup: int = 1):
     return median(walls), median(cpus), result
 
 
+def interleaved(fns: dict, repeats: int, warmup: int = 1) -> dict:
+    """Time several callables turn about (a, b, a, b, ...), so that a change in the machine's
+    load falls on all of them alike. Each is called `warmup` times untimed first. Returns
+    {name: {"wall": [seconds...], "cpu": [process CPU seconds...], "results": [...]}}."""
+    for fn in fns.values():
+        for _ in range(warmup):
+            fn()
+    out = {name: {"wall": [], "cpu": [], "results": []} for name in fns}
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            c0, t0 = time.process_time(), time.perf_counter()
+            result = fn()
+            out[name]["wall"].append(time.perf_counter() - t0)
+            out[name]["cpu"].append(time.process_time() - c0)
+            out[name]["results"].append(result)
+    return out
+
+
 def load_average() -> str:
     try:
         return " ".join(f"{x:.2f}" for x in os.getloadavg())

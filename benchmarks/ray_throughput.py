@@ -31,7 +31,10 @@ too.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
+import os
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -39,7 +42,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_common import machine, median, section, section_markdown, timed_median  # noqa: E402
+from bench_common import interleaved, machine, median, section, section_markdown  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 CORNELL = ROOT / "scenes" / "cornell-36.xml"
@@ -342,12 +345,13 @@ def occluded_agreement(occ_a, occ_b) -> dict:
 
 def sizes(quick: bool) -> dict:
     if quick:
-        return {"width": 192, "height": 144, "spp": 2, "repeats": 3}
-    return {"width": 320, "height": 240, "spp": 4, "repeats": 5}
+        return {"width": 256, "height": 192, "spp": 2, "repeats": 5}
+    return {"width": 320, "height": 240, "spp": 8, "repeats": 7}
 
 
 def bench_scene(name: str, scene, spp: int, repeats: int, use_embree: bool,
                 device: str | None = None, seed: int = 7) -> dict:
+    """Trace one scene's primary and shadow batches with ours and Embree, turn about."""
     t0 = time.perf_counter()
     ours = PoclTracer(scene, device)
     setup = time.perf_counter() - t0
@@ -357,40 +361,42 @@ def bench_scene(name: str, scene, spp: int, repeats: int, use_embree: bool,
     shadow = shadow_rays(scene, primary, t_ours, tri_ours, seed + 1)
     sb = ours.upload(shadow)
     bvh = ours.ds.bvh
+    digest = hashlib.sha256(primary.tobytes() + shadow.tobytes()).hexdigest()[:16]
     info = {"scene": name, "triangles": scene.num_triangles, "lights": len(scene.lights),
             "device": ours.device, "compute_units": ours.compute_units,
             "bvh_sah_cost": bvh.sah_cost, "bvh_nodes": bvh.num_nodes, "bvh_depth": bvh.depth,
             "bvh_build_seconds": ours.ds.bvh_seconds, "setup_seconds": setup,
-            "program_seconds": ours.compile_seconds,
+            "program_seconds": ours.compile_seconds, "rays_sha256": digest,
             "primary_rays": int(primary.size), "shadow_rays": int(shadow.size), "kinds": {}}
-
     embree = None
     if use_embree:
         embree = EmbreeTracer(scene.triangles)
         info["embree_build_seconds"] = embree.build_seconds
     for kind, rays, batch in (("primary", primary, pb), ("shadow", shadow, sb)):
-        fn = ours.closest if kind == "primary" else ours.occluded
-        kernel_times = []
-
-        def run_ours():
-            out = fn(batch)
-            kernel_times.append(out[-1])
-            return out
-
-        wall, cpu, out = timed_median(run_ours, repeats)
-        kernel = median(kernel_times[1:])   # the first call was the warm-up
+        fns = {"ours": lambda: (ours.closest if kind == "primary" else ours.occluded)(batch)}
+        if embree is not None:
+            eb = embree.prepare(rays)
+            fns["embree"] = lambda: (embree.closest if kind == "primary" else embree.occluded)(eb)
+        timing = interleaved(fns, repeats)
         n = rays.size
+        o = timing["ours"]
+        kernel = median([r[-1] for r in o["results"]])
+        wall = median(o["wall"])
         k = {"rays": int(n), "ours_kernel_seconds": kernel, "ours_wall_seconds": wall,
+             "ours_cpu_seconds": median(o["cpu"]),
              "ours_rays_per_second": n / kernel, "ours_wall_rays_per_second": n / wall,
              "ours_rays_per_second_per_thread": n / kernel / ours.compute_units}
         if embree is not None:
-            eb = embree.prepare(rays)
-            efn = embree.closest if kind == "primary" else embree.occluded
-            e_wall, e_cpu, e_out = timed_median(lambda: efn(eb), repeats)
-            k.update({"embree_seconds": e_wall, "embree_cpu_seconds": e_cpu,
+            e = timing["embree"]
+            e_wall = median(e["wall"])
+            k.update({"embree_seconds": e_wall, "embree_cpu_seconds": median(e["cpu"]),
                       "embree_rays_per_second": n / e_wall,
                       "ratio_per_thread": (n / kernel / ours.compute_units) / (n / e_wall),
+                      # Rays per CPU-second (every thread of the process), robust to other
+                      # work taking the cores: ours counts PoCL's threads and the host's.
+                      "ratio_cpu": median(e["cpu"]) / max(median(o["cpu"]), 1e-9),
                       "ratio_wall_per_thread": (n / wall / ours.compute_units) / (n / e_wall)})
+            out, e_out = o["results"][-1], e["results"][-1]
             if kind == "primary":
                 k["agreement"] = closest_agreement(out[0], out[1], *e_out)
             else:
@@ -399,57 +405,98 @@ def bench_scene(name: str, scene, spp: int, repeats: int, use_embree: bool,
     return info
 
 
-def scene_list(names, quick: bool):
+def bench_scene_one_thread(name: str, quick: bool, repeats: int, use_embree: bool) -> dict:
+    """bench_scene in a subprocess whose PoCL has one thread and one compute unit: ours and
+    Embree both on one thread, no division needed."""
+    env = dict(os.environ, POCL_MAX_PTHREAD_COUNT="1", POCL_CPU_MAX_CU_NUM="1")
+    cmd = [sys.executable, __file__, "--worker", name, "--repeats", str(repeats)]
+    cmd += (["--quick"] if quick else []) + ([] if use_embree else ["--no-embree"])
+    p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=1800)
+    if p.returncode != 0:
+        raise RuntimeError(f"one-thread worker failed: {p.stderr.strip().splitlines()[-1:]}")
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def make_scene(name: str, quick: bool):
     s = sizes(quick)
-    out = []
-    for name in names:
-        if name == "cornell-36":
-            out.append((name, lambda: load_cornell(s["width"], s["height"])))
-        elif name == "mesh-100k":
-            out.append((name, lambda: mesh_scene(100_000, s["width"], s["height"])))
-        else:
-            raise ValueError(f"unknown scene {name!r} (cornell-36, mesh-100k)")
-    return out
+    if name == "cornell-36":
+        return load_cornell(s["width"], s["height"])
+    if name == "mesh-100k":
+        return mesh_scene(100_000, s["width"], s["height"])
+    raise ValueError(f"unknown scene {name!r} (cornell-36, mesh-100k)")
+
+
+def _row(name: str, info: dict, kind: str, one: dict | None) -> dict:
+    k = info["kinds"][kind]
+    row = {"scene": name, "triangles": info["triangles"], "SAH cost": info["bvh_sah_cost"],
+           "rays": f"{kind} ({'closest' if kind == 'primary' else 'any'} hit)",
+           "count": k["rays"],
+           "ours M/s (kernel)": k["ours_rays_per_second"] / 1e6,
+           f"ours M/s per thread (÷{info['compute_units']})": k["ours_rays_per_second_per_thread"] / 1e6}
+    if one is not None:
+        row["ours M/s (1 thread)"] = one["kinds"][kind]["ours_rays_per_second"] / 1e6
+    if "embree_rays_per_second" in k:
+        row["Embree M/s (1 thread)"] = k["embree_rays_per_second"] / 1e6
+        row[f"ratio per thread (÷{info['compute_units']})"] = k["ratio_per_thread"]
+        if one is not None and "ratio_per_thread" in one["kinds"][kind]:
+            row["ratio (1 thread each)"] = one["kinds"][kind]["ratio_per_thread"]
+            row["ratio by CPU s (1 thread each)"] = one["kinds"][kind]["ratio_cpu"]
+        row["agree %"] = 100 * k["agreement"]["hit_miss_agree"]
+    return row
 
 
 def run(quick: bool = False, scenes=("cornell-36", "mesh-100k"), repeats: int | None = None,
-        device: str | None = None, use_embree: bool = True) -> dict:
+        device: str | None = None, use_embree: bool = True, one_thread: bool = True) -> dict:
+    """Both batches of every scene: PoCL on all compute units beside Embree in this process,
+    and (one_thread) PoCL on one thread beside Embree in a subprocess."""
     s = sizes(quick)
     repeats = repeats or s["repeats"]
     unavailable = []
     reason = embree_unavailable() if use_embree else "Embree: not asked for"
     if reason:
         unavailable.append(reason)
-    results, rows = [], []
-    for name, make in scene_list(scenes, quick):
-        info = bench_scene(name, make(), s["spp"], repeats, reason is None, device)
+    results, singles, rows = [], [], []
+    for name in scenes:
+        info = bench_scene(name, make_scene(name, quick), s["spp"], repeats, reason is None,
+                           device)
+        one = None
+        if one_thread and device is None:
+            one = bench_scene_one_thread(name, quick, repeats, reason is None)
+            singles.append(one)
         results.append(info)
-        for kind, k in info["kinds"].items():
-            row = {"scene": name, "triangles": info["triangles"], "SAH cost": info["bvh_sah_cost"],
-                   "rays": f"{kind} ({'closest' if kind == 'primary' else 'any'} hit)",
-                   "count": k["rays"],
-                   "ours M/s (kernel)": k["ours_rays_per_second"] / 1e6,
-                   "ours M/s (wall)": k["ours_wall_rays_per_second"] / 1e6,
-                   "ours M/s per thread": k["ours_rays_per_second_per_thread"] / 1e6}
-            if "embree_rays_per_second" in k:
-                a = k["agreement"]
-                row.update({"Embree M/s (1 thread)": k["embree_rays_per_second"] / 1e6,
-                            "ratio per thread": k["ratio_per_thread"],
-                            "agree %": 100 * a["hit_miss_agree"]})
-            rows.append(row)
-    notes = [f"Each figure is the median of {repeats} runs after a warm-up; "
-             f"{s['width']}x{s['height']} pixels, {s['spp']} camera ray(s) per pixel; "
-             "shadow rays from our primary hits to uniform points on uniformly chosen lights."]
+        rows += [_row(name, info, kind, one) for kind in info["kinds"]]
+    notes = [f"Each figure is the median of {repeats} runs after a warm-up, ours and Embree "
+             f"timed turn about; {s['width']}x{s['height']} pixels, {s['spp']} camera ray(s) "
+             "per pixel; shadow rays from our primary hits to uniform points on uniformly "
+             "chosen lights. Ours is timed by its kernel (OpenCL profiling), Embree by the "
+             "wall time of its python binding's call (which copies each ray in and out: a "
+             "conservative figure for Embree)."]
     if results:
         cu = results[0]["compute_units"]
         ks = [k for info in results for k in info["kinds"].values() if "embree_seconds" in k]
         threads = (f"{sum(k['embree_cpu_seconds'] for k in ks) / sum(k['embree_seconds'] for k in ks):.2f}"
                    if ks else "—")
-        notes.append(f"Ours: {results[0]['device']}, {cu} compute units; 'per thread' = the "
-                     f"kernel rate / {cu} (on a loaded machine PoCL's threads share the cores "
-                     f"with other work, which lowers this figure). Embree: embreex, one ray at "
-                     f"a time from one thread (its process CPU / wall time: {threads}).")
+        notes.append(f"Ours: {results[0]['device']}, {cu} compute units; 'per thread (÷{cu})' "
+                     f"= the kernel rate on every compute unit / {cu} (when other work holds a "
+                     f"core, this understates a thread); '1 thread' = a separate process with "
+                     f"PoCL held to one thread and one compute unit (POCL_MAX_PTHREAD_COUNT=1, "
+                     f"POCL_CPU_MAX_CU_NUM=1), beside Embree again in that process. Embree: "
+                     f"embreex, one ray at a time from one thread (process CPU / wall time "
+                     f"{threads}: below 1, other work took its core part of the time). 'ratio "
+                     f"by CPU s' compares rays per CPU-second of the whole process (ours: "
+                     f"PoCL's thread and the host's), which other work on the machine does not "
+                     f"dilute.")
+    for info, one in zip(results, singles or [None] * len(results)):
+        if one is not None and one["rays_sha256"] != info["rays_sha256"]:
+            notes.append(f"{info['scene']}: the one-thread process traced different rays "
+                         f"(hash {one['rays_sha256']} vs {info['rays_sha256']})")
     ok, worst = True, []
+    for info in results + singles:
+        for kind, k in info["kinds"].items():
+            a = k.get("agreement")
+            if a is not None:
+                worst.append(a["hit_miss_agree"])
+                ok = ok and a["hit_miss_agree"] >= AGREEMENT_TARGET
     for info in results:
         notes.append(f"{info['scene']}: BVH of {info['bvh_nodes']:,} nodes, depth "
                      f"{info['bvh_depth']}, SAH cost {info['bvh_sah_cost']:.2f} (traversal 1, "
@@ -460,9 +507,6 @@ def run(quick: bool = False, scenes=("cornell-36", "mesh-100k"), repeats: int | 
             a = k.get("agreement")
             if a is None:
                 continue
-            worst.append(a["hit_miss_agree"])
-            if a["hit_miss_agree"] < AGREEMENT_TARGET:
-                ok = False
             if kind == "primary":
                 notes.append(f"{info['scene']} primary: hit/miss agree {100 * a['hit_miss_agree']:.3f} %, "
                              f"same triangle {100 * a['same_triangle']:.3f} %, t relative error "
@@ -472,16 +516,19 @@ def run(quick: bool = False, scenes=("cornell-36", "mesh-100k"), repeats: int | 
                 notes.append(f"{info['scene']} shadow: occluded/free agree "
                              f"{100 * a['hit_miss_agree']:.3f} % ({a['occluded']:,} of "
                              f"{a['rays']:,} occluded by ours)")
-            if kind == "shadow":
-                r = k["ratio_per_thread"]
-                notes.append(f"{info['scene']} shadow rays per thread, ours / Embree: {r:.3f} "
-                             f"(target >= {TARGET_SHADOW_RATIO}: "
-                             f"{'met' if r >= TARGET_SHADOW_RATIO else 'not met'})")
+    for row in rows:
+        if row["rays"].startswith("shadow") and "Embree M/s (1 thread)" in row:
+            r = row.get("ratio (1 thread each)", next(v for c, v in row.items()
+                                                     if c.startswith("ratio per thread")))
+            notes.append(f"{row['scene']} shadow rays per thread, ours / Embree: {r:.3f} "
+                         f"(target >= {TARGET_SHADOW_RATIO}: "
+                         f"{'met' if r >= TARGET_SHADOW_RATIO else 'not met'})")
     if worst:
         notes.append(f"agreement on hit/miss >= {100 * AGREEMENT_TARGET:.1f} % for every batch: "
                      f"{'yes' if ok else 'NO'} (worst {100 * min(worst):.3f} %)")
     return section("Ray throughput (ours vs Embree, same rays, same triangles)", rows, notes,
-                   unavailable, scenes=results, agreement_ok=ok, machine=machine())
+                   unavailable, scenes=results, one_thread=singles, agreement_ok=ok,
+                   machine=machine())
 
 
 def main(argv=None) -> int:
@@ -489,12 +536,22 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="small ray batches, 3 repeats")
     ap.add_argument("--repeats", type=int)
     ap.add_argument("--scenes", default="cornell-36,mesh-100k")
-    ap.add_argument("--device", help="OpenCL device substring")
+    ap.add_argument("--device", help="OpenCL device substring (no one-thread run then)")
     ap.add_argument("--no-embree", action="store_true")
+    ap.add_argument("--no-one-thread", action="store_true",
+                    help="skip the run with PoCL held to one thread")
     ap.add_argument("--json", help="write the results here")
+    ap.add_argument("--worker", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.worker:   # one scene, this process's PoCL as the environment set it
+        s = sizes(args.quick)
+        info = bench_scene(args.worker, make_scene(args.worker, args.quick), s["spp"],
+                           args.repeats or s["repeats"],
+                           not args.no_embree and embree_unavailable() is None)
+        print(json.dumps(info))
+        return 0
     res = run(args.quick, tuple(args.scenes.split(",")), args.repeats, args.device,
-              not args.no_embree)
+              not args.no_embree, not args.no_one_thread)
     print(section_markdown(res))
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=2) + "\n")

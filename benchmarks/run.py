@@ -142,6 +142,8 @@ def main(argv=None) -> int:
     ap.add_argument("--ray-scenes", default="cornell-36,mesh-100k",
                     help="scenes of the ray-throughput section")
     ap.add_argument("--no-embree", action="store_true", help="ray throughput without Embree")
+    ap.add_argument("--no-one-thread", action="store_true",
+                    help="ray throughput without the run with PoCL held to one thread")
     ap.add_argument("-o", "--output", required=True, help="folder for results.json and .md")
     args = ap.parse_args(argv)
     names = list(SECTIONS) if not args.only else [s.strip() for s in args.only.split(",")]
@@ -152,7 +154,8 @@ def main(argv=None) -> int:
         return 2
     out_dir = Path(args.output)
     options = {"ray_throughput": {"scenes": tuple(args.ray_scenes.split(",")),
-                                  "use_embree": not args.no_embree}}
+                                  "use_embree": not args.no_embree,
+                                  "one_thread": not args.no_one_thread}}
     results = {"machine": machine(), "quick": args.quick, "sections": {}}
     for name in names:
         print(f"[{name}] ...", file=sys.stderr, flush=True)

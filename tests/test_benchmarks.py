@@ -113,7 +113,7 @@ def test_mesh_scene_is_deterministic_and_closed_below(rt):
 def test_run_quick_writes_json_and_markdown(tmp_path):
     run = _module("run")
     rc = run.main(["--quick", "--only", "ray_throughput", "--ray-scenes", "cornell-36",
-                   "--no-embree", "-o", str(tmp_path)])
+                   "--no-embree", "--no-one-thread", "-o", str(tmp_path)])
     assert rc == 0
     res = json.loads((tmp_path / "results.json").read_text())
     sec = res["sections"]["ray_throughput"]
