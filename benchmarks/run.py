@@ -82,11 +82,18 @@ def _call_main(mod, name: str, quick: bool, out_dir: Path) -> dict:
 
 
 def run_section(name: str, quick: bool, out_dir: Path, options: dict) -> dict:
+    t0 = time.perf_counter()
+    result = _run_section(name, quick, out_dir, options)
+    result.setdefault("status", "ok")
+    result["seconds"] = time.perf_counter() - t0
+    return result
+
+
+def _run_section(name: str, quick: bool, out_dir: Path, options: dict) -> dict:
     mod, why = _import(SECTIONS[name])
     if mod is None:
         return {"title": name.replace("_", " "), "rows": [], "notes": [],
                 "unavailable": [f"{name}: not available ({why})"], "status": "not available"}
-    t0 = time.perf_counter()
     try:
         if hasattr(mod, "run"):
             kwargs = dict(options.get(name, {}))
@@ -99,12 +106,10 @@ def run_section(name: str, quick: bool, out_dir: Path, options: dict) -> dict:
             return {"title": name, "rows": [], "notes": [], "status": "not available",
                     "unavailable": [f"{name}: benchmarks/{SECTIONS[name]}.py has neither "
                                     "run(quick) nor main(argv)"]}
-        result.setdefault("status", "ok")
     except Exception as e:
         result = {"title": name.replace("_", " "), "rows": [], "notes": [], "status": "failed",
                   "unavailable": [f"{name}: failed ({type(e).__name__}: {e})"],
                   "traceback": traceback.format_exc()}
-    result["seconds"] = time.perf_counter() - t0
     return result
 
 

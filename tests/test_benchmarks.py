@@ -123,3 +123,17 @@ def test_run_quick_writes_json_and_markdown(tmp_path):
     assert any("Embree" in u for u in sec["unavailable"])
     md = (tmp_path / "results.md").read_text()
     assert "Ray throughput" in md and "| cornell-36 |" in md
+
+
+def test_run_names_missing_and_failing_sections(tmp_path, monkeypatch):
+    run = _module("run")
+    monkeypatch.setitem(run.SECTIONS, "missing", "no_such_benchmark_module")
+    missing = run.run_section("missing", True, tmp_path, {})
+    assert missing["status"] == "not available" and "not present" in missing["unavailable"][0]
+    (tmp_path / "broken_bench.py").write_text("def run(quick):\n    raise ValueError('boom')\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setattr(run, "HERE", tmp_path)
+    monkeypatch.setitem(run.SECTIONS, "broken", "broken_bench")
+    broken = run.run_section("broken", True, tmp_path, {})
+    assert broken["status"] == "failed" and "boom" in broken["unavailable"][0]
+    assert broken["seconds"] >= 0 and "ValueError" in broken["traceback"]
