@@ -28,21 +28,6 @@ def median(values) -> float:
     return float(statistics.median(values))
 
 
-def timed_median(fn, repeats: int, warmup: int = 1):
-    """Call fn() `warmup` times untimed, then `repeats` times; returns (median wall seconds,
-    median process CPU seconds, the last result)."""
-    for _ in range(warmup):
-        fn()
-    walls, cpus = [], []
-    result = None
-    for _ in range(repeats):
-        c0, t0 = time.process_time(), time.perf_counter()
-        result = fn()
-        walls.append(time.perf_counter() - t0)
-        cpus.append(time.process_time() - c0)
-    return median(walls), median(cpus), result
-
-
 def interleaved(fns: dict, repeats: int, warmup: int = 1) -> dict:
     """Time several callables turn about (a, b, a, b, ...), so that a change in the machine's
     load falls on all of them alike. Each is called `warmup` times untimed first. Returns

@@ -2,7 +2,7 @@
 Embree's, on the same rays against the same triangles, measured in one run.
 
     python benchmarks/ray_throughput.py [--quick] [--repeats R] [--scenes cornell-36,mesh-100k]
-                                        [--json OUT.json]
+                                        [--no-embree] [--no-one-thread] [--json OUT.json]
 
 Scenes: cornell-36 (scenes/cornell-36.xml) and a generated 100,352-triangle terrain (a
 heightfield of sums of sines) in an open box lit by 16 small ceiling lights.
@@ -18,14 +18,18 @@ Rays are made once on the host with numpy, so both tracers trace identical batch
 Every ray has tmin 0 (Embree's python binding fixes tnear at 0).
 
 Ours: cl/trace_rays.cl, the renderer's intersect_closest / occluded over the DeviceScene's
-buffers, one work-item per ray; its time is the kernel's (OpenCL profiling events) and the
-wall time of enqueue + read-back, each a median over repeats after a warm-up. PoCL runs on
-every compute unit, so the per-thread rate is the kernel rate divided by the device's
-compute units. Embree (PyPI `embreex`, `pip install embreex`) traces one ray at a time from
-one thread; its time is the wall time of `EmbreeScene.run`, and its process CPU time is
-reported to show it used one thread. Both sides must agree on hit/miss (closest hit) and
-occluded or not (shadow) for at least 99.9 % of rays; closest-hit distances are compared
-too.
+buffers, one work-item per ray, in work-groups of the renderer's size; its time is the
+kernel's (OpenCL profiling events; the wall time of enqueue + read-back is in the JSON).
+Embree (PyPI `embreex`, `pip install embreex`) traces one ray at a time from one thread;
+its time is the wall time of `EmbreeScene.run`. The two are timed turn about, a median
+over repeats after a warm-up. Per thread, two ways:
+- PoCL on every compute unit, its rate divided by their number (what a render gets; when
+  other work holds a core it understates a thread);
+- a second process with PoCL held to one thread and one compute unit, beside Embree again
+  in that process; there the rays per CPU-second of the whole process are compared too,
+  which other work on the machine does not dilute.
+Both sides must agree on hit/miss (closest hit) and occluded or not (shadow) for at least
+99.9 % of rays; closest-hit distances and triangles are compared too.
 """
 
 from __future__ import annotations
