@@ -14,7 +14,8 @@ left half red"). Maps come from
   order over a background id, in pixels or in fractions of the image;
 - a pilot render's variance map (`VarianceMap`): quantiles of the per-pixel relative
   variance of the mean (`relative_variance`) cut the image into k regions, the lowest error
-  first (the pilot itself is rendered by manylights.selective);
+  first (the pilot itself, and the trial of estimator candidates that may precede it, are
+  rendered by manylights.selective; manylights.allocation decides from them);
 - an explicit numpy array, through the API.
 
 Image coordinates: x to the right, y down, pixel (x, y) covers [x, x+1) x [y, y+1) and is
@@ -57,8 +58,9 @@ class Region:
     """One row of a region table. A field left None inherits from the render's options (the
     CLI flags, or `options=` of render_selective) and `spp` from the render's spp (the
     scene's by default). `spp = "auto"` takes a share of the plan's `budget` (variance maps
-    only). With `color` set the region is not rendered: its pixels are that colour, with
-    variance 0 and 0 samples."""
+    only); `estimator = "auto"` the best of the variance map's candidates on the region's
+    trial pixels (see VarianceMap). With `color` set the region is not rendered: its pixels
+    are that colour, with variance 0 and 0 samples."""
     id: int
     name: str | None = None
     estimator: str | None = None
@@ -150,14 +152,18 @@ class VarianceMap:
     def num_regions(self) -> int:
         return len(self.quantiles) + 1
 
-    def candidate_options(self, base: RenderOptions) -> list[RenderOptions]:
-        """The candidates as RenderOptions over `base`, duplicates dropped, in order."""
+    def candidates(self, base: RenderOptions) -> list[tuple[dict, RenderOptions]]:
+        """Each candidate as (its keys, RenderOptions over `base`), in order, a candidate
+        whose options an earlier one already has dropped."""
         out = []
         for c in self.estimators:
             o = replace(base, **dict(c)).validate()
-            if o not in out:
-                out.append(o)
+            if o not in [x for _, x in out]:
+                out.append((dict(c), o))
         return out
+
+    def candidate_options(self, base: RenderOptions) -> list[RenderOptions]:
+        return [o for _, o in self.candidates(base)]
 
 
 @dataclass

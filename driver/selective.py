@@ -243,12 +243,8 @@ def _variance_pilot(scene: Scene, plan: Plan, base: RenderOptions, renderers: _R
     w, h = scene.sensor.width, scene.sensor.height
     num_pixels = w * h
     default = plan.default_options(base)
-    raw, cands = [], []
-    for c in vm.estimators:
-        o = replace(default, **dict(c)).validate()
-        if o not in cands:
-            raw.append(dict(c))
-            cands.append(o)
+    pairs = vm.candidates(default)
+    raw, cands = [c for c, _ in pairs], [o for _, o in pairs]
     tpix = tile_order(trial_pixels(w, h, vm.trial_stride), w) if cands else \
         np.zeros(0, np.uint32)
     explicit = default.with_(estimator=vm.estimator) if vm.estimator is not None else None
