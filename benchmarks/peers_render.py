@@ -47,6 +47,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_common import machine, median, section, section_markdown  # noqa: E402
 from peers.conversion import CYCLES_RADIANCE_PER_STRENGTH, calibration_xml  # noqa: E402
 from peers.cycles_peer import CyclesPeer  # noqa: E402
+from peers.luxcore_peer import LuxCorePeer  # noqa: E402
 from peers.mitsuba_peer import MitsubaPeer  # noqa: E402
 from peers.protocol import PeerError  # noqa: E402
 from peers.quality import agreement, error_at  # noqa: E402
@@ -62,6 +63,10 @@ ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_PEER_PYTHON = "/work/bench-venv/bin/python"
 TARGET = 0.01
 MAX_CURVE_SPP = 1 << 16
+# The peer configurations measured for equal-time quality (the issue's "best peer
+# configurations"): Mitsuba 3 with power-weighted emitters, Cycles with its light tree,
+# LuxCore with its DLS cache.
+QUALITY_PEERS = ("mitsuba-power", "cycles-tree", "luxcore-dlscache")
 OUR_ESTIMATORS = {
     "uniform": RenderOptions("uniform"),
     "power": RenderOptions("power"),
@@ -81,7 +86,8 @@ def settings(quick: bool) -> dict:
         "horizon_s": 2.0 if quick else 10.0,
         # A curve stops before a render that would take longer than this (doubling).
         "max_render_s": 6.0 if quick else 30.0,
-        "reference_s": 20.0 if quick else 150.0,
+        "reference_s": 10.0 if quick else 150.0,
+        "calibration_spp": 256 if quick else 1024,
     }
 
 
@@ -151,8 +157,9 @@ class PeerConfig:
             self.process = None
 
 
-def peer_configs(python: str, scene_path: Path, threads: int) -> list[PeerConfig]:
-    """Mitsuba (emitters uniform and weighted by power) and Cycles (light tree on, off)."""
+def peer_configs(python: str, scene_path: Path, threads: int, luxcore: bool) -> list[PeerConfig]:
+    """Mitsuba (emitters uniform and weighted by power), Cycles (light tree on, off) and,
+    if `luxcore`, LuxCore (DLS cache, log power)."""
     env = dict(os.environ)
     libllvm = find_libllvm()
     if libllvm:
@@ -172,30 +179,42 @@ def peer_configs(python: str, scene_path: Path, threads: int) -> list[PeerConfig
             lambda: CyclesPeer(python),
             lambda p: p.load(scene_path, False, threads),
             lambda p, spp, seed, out, t=tree: p.render(spp, seed, t, out)))
+    if luxcore:
+        for strategy in ("DLS_CACHE", "LOG_POWER"):
+            out.append(PeerConfig(
+                f"luxcore-{strategy.lower().replace('_', '')}", "LuxCore",
+                f"PATHCPU, depth 1, {strategy}",
+                lambda: LuxCorePeer(python),
+                lambda p, st=strategy: p.load(scene_path, threads, st),
+                lambda p, spp, seed, out: p.render(spp, seed, out)))
     return out
 
 
-def calibrate(python: str, out: Path, threads: int, log) -> dict:
-    """Cycles' and Mitsuba's image of the calibration scene over ours (mean pixel value):
-    Cycles' emission units (radiance per unit Emission strength) when it renders with
-    strength = radiance, and a check that Mitsuba reads the same file the same way."""
+def calibrate(python: str, out: Path, threads: int, spp: int, luxcore: bool, log) -> dict:
+    """Each peer's image of the calibration scene over ours (mean pixel value): Cycles'
+    (and LuxCore's) emission units, radiance per unit Emission strength (gain), when they
+    render with strength = radiance, and a check that Mitsuba reads the file as we do."""
     path = out / "calibration.xml"
     path.write_text(calibration_xml())
     ours = Ours(path)
-    _, res = ours.render("uniform", 1024, seed=1)
+    _, res = ours.render("uniform", spp, seed=1)
     mean_ours = float(res.mean.mean())
     result = {"ours_mean": mean_ours}
     tmp = Path(tempfile.mkdtemp(prefix="peers-calibration-"))
     env = dict(os.environ)
     if find_libllvm():
         env["DRJIT_LIBLLVM_PATH"] = find_libllvm()
-    for label, start, load, rend in (
-            ("cycles", lambda: CyclesPeer(python),
-             lambda p: p.load(path, False, threads, radiance_per_strength=1.0),
-             lambda p, f: p.render(1024, 1, True, f)),
-            ("mitsuba", lambda: MitsubaPeer(python, env=env),
-             lambda p: p.load(path, "llvm_ad_rgb", "uniform", False),
-             lambda p, f: p.render(1024, 1, f))):
+    peers = [("cycles", lambda: CyclesPeer(python),
+              lambda p: p.load(path, False, threads, radiance_per_strength=1.0),
+              lambda p, f: p.render(spp, 1, True, f)),
+             ("mitsuba", lambda: MitsubaPeer(python, env=env),
+              lambda p: p.load(path, "llvm_ad_rgb", "uniform", False),
+              lambda p, f: p.render(spp, 1, f))]
+    if luxcore:
+        peers.append(("luxcore", lambda: LuxCorePeer(python),
+                      lambda p: p.load(path, threads, "LOG_POWER", radiance_per_gain=1.0),
+                      lambda p, f: p.render(spp, 1, f)))
+    for label, start, load, rend in peers:
         try:
             p = start()
             try:
@@ -233,14 +252,13 @@ def _sources_digest() -> str:
 
 
 def reference(render_one, label: str, version: str, scene_path: Path, seconds_per_spp: float,
-              budget_s: float, cache: Path, chunk: int = 64) -> dict:
+              budget_s: float, cache: Path, chunk: int = 1024) -> dict:
     """The shared reference: about budget_s seconds of `render_one(spp, seed)` -> (seconds,
-    image), in chunks of at most `chunk` spp with seeds of their own (a peer renders one
-    launch's samples at once), as two halves A and B: the reference is (A + B) / 2 and its
+    image), in renders of at most `chunk` spp with seeds of their own, as two halves A and
+    B: the reference is (A + B) / 2 and its
     per-pixel variance (A - B)^2 / 4, whose mean relative value is its expected relMSE.
     Cached in `cache` under a key of the scene text, renderer, version and spp."""
-    spp = max(2 * chunk if budget_s / seconds_per_spp >= 2 * chunk else 2,
-              int(budget_s / seconds_per_spp))
+    spp = max(2, int(budget_s / seconds_per_spp))
     spp = 1 << int(round(math.log2(spp)))   # a power of two: cache hits across runs
     key = hashlib.blake2b((scene_path.read_text() + label + version + str(spp)).encode(),
                           digest_size=8).hexdigest()
@@ -268,34 +286,45 @@ def reference(render_one, label: str, version: str, scene_path: Path, seconds_pe
 
 # --- measurements ----------------------------------------------------------------------------
 
-def throughput(ours: Ours, configs: list[PeerConfig], spp: int, repeats: int, log) -> dict:
+def pair_noise(a: np.ndarray, b: np.ndarray) -> float:
+    """The relMSE of one of two independent renders a, b of one image, from their
+    difference: mean((a - b)^2 / (m^2 + eps)) / 2 with m = (a + b) / 2."""
+    m = (a + b) / 2
+    return float(np.mean((a - b) ** 2 / (m * m + 1e-2))) / 2.0
+
+
+def throughput(ours: Ours, configs: list[PeerConfig], spp: int, repeats: int, tmp: Path,
+               log) -> dict:
     """Median wall seconds of a render of `spp` per configuration, the repeats interleaved
-    across configurations; and our estimators' efficiency 1 / (expected relMSE x seconds)
-    at that spp, from their own variance estimates (no reference needed to rank them)."""
+    across configurations; and each configuration's efficiency 1 / (relMSE x seconds), its
+    relMSE from the last two repeats' images (pair_noise: no reference needed)."""
     times = {f"ours-{n}": [] for n in OUR_ESTIMATORS}
     live = [c for c in configs if c.ensure_ready()]
     for c in live:
         times[c.label] = []
     for name in OUR_ESTIMATORS:
         ours.renderer(name)
-    expected = {}
+    images = {}
     for rep in range(repeats):
         for name in OUR_ESTIMATORS:
             seconds, res = ours.render(name, spp, seed=100 + rep)
             times[f"ours-{name}"].append(seconds)
-            expected.setdefault(name, []).append(expected_relmse(res.variance, res.mean))
+            images.setdefault(f"ours-{name}", []).append(res.mean)
         for c in live:
             if c.failed:
                 continue
             try:
-                times[c.label].append(c.render(spp, 100 + rep))
+                seconds, img = c.render_image(spp, 100 + rep, tmp)
+                times[c.label].append(seconds)
+                images.setdefault(c.label, []).append(img)
             except PeerError as e:
                 c.failed = str(e)
         log(f"    repeat {rep + 1}/{repeats}: " + ", ".join(
             f"{k} {v[-1]:.2f} s" for k, v in times.items() if v))
     med = {k: median(v) for k, v in times.items() if v}
-    eff = {n: 1.0 / (median(expected[n]) * med[f"ours-{n}"]) for n in OUR_ESTIMATORS}
-    return {"median_s": med, "all_s": times, "ours_efficiency": eff}
+    eff = {k: 1.0 / (pair_noise(v[-1], v[-2]) * med[k]) for k, v in images.items()
+           if len(v) >= 2 and k in med}
+    return {"median_s": med, "all_s": times, "efficiency": eff}
 
 
 def curve(render_one, ref: np.ndarray, horizon: float, max_render: float, log, label: str) -> dict:
@@ -331,38 +360,41 @@ def measure_scene(name: str, path: Path, st: dict, python: str, out: Path, log) 
     ours = Ours(path)
     w, h = ours.scene.sensor.width, ours.scene.sensor.height
     spp = st["throughput_spp"][name]
-    configs = peer_configs(python, path, threads)
+    configs = peer_configs(python, path, threads, luxcore=not st["quick"])
     tmp = Path(tempfile.mkdtemp(prefix=f"peers-{name}-"))
     result = {"scene": name, "width": w, "height": h, "lights": len(ours.scene.lights),
               "throughput_spp": spp}
     try:
         log(f"  {name}: samples per second at {spp} spp, {st['repeats']} interleaved repeats")
-        tp = throughput(ours, configs, spp, st["repeats"], log)
-        result["throughput"] = {k: v for k, v in tp.items()}
+        tp = throughput(ours, configs, spp, st["repeats"], tmp, log)
+        result["throughput"] = tp
         result["peer_info"] = {c.label: c.info for c in configs if c.info}
         result["unavailable"] = {c.label: c.failed for c in configs if c.failed}
-        best = max(tp["ours_efficiency"], key=tp["ours_efficiency"].get)
+        eff = tp["efficiency"]
+        best = max((n for n in OUR_ESTIMATORS if f"ours-{n}" in eff), key=lambda n: eff[f"ours-{n}"])
         result["best_estimator"] = best
-        log(f"  {name}: best estimator by efficiency at {spp} spp: {best}")
+        log(f"  {name}: efficiency at {spp} spp (1 / (relMSE s)): "
+            + ", ".join(f"{k} {v:.3g}" for k, v in eff.items()) + f"; our best: {best}")
 
         def ours_one(n, s):
             seconds, res = ours.render(best, n, s)
             return seconds, res.mean
 
-        # The reference renderer: Mitsuba 3 with power-weighted emitters where it runs (the
-        # fastest per sample here, and independent of ours, so a bias of ours shows as
-        # ours' floor rather than as everyone else's), else our best estimator.
+        # The reference renderer: the most efficient peer configuration of the pilot (a
+        # renderer other than ours, so that a bias of ours shows as our floor rather than
+        # as everyone else's), else our best estimator.
         by_label = {c.label: c for c in configs}
-        mp = by_label.get("mitsuba-power")
-        if mp is not None and not mp.failed and "mitsuba-power" in tp["median_s"]:
-            ref_label, ref_fn = "mitsuba-power", (lambda n, s: mp.render_image(n, s, tmp))
-            ref_version = json.dumps(mp.info, sort_keys=True, default=str)
-            per_spp = tp["median_s"]["mitsuba-power"] / spp
+        peers_eff = {k: v for k, v in eff.items() if k in by_label and not by_label[k].failed}
+        if peers_eff:
+            ref_label = max(peers_eff, key=peers_eff.get)
+            rc = by_label[ref_label]
+            ref_fn = lambda n, s, rc=rc: rc.render_image(n, s, tmp)  # noqa: E731
+            ref_version = json.dumps(rc.info, sort_keys=True, default=str)
         else:
-            ref_label, ref_fn = f"ours-{best}", ours_one
-            ref_version = _sources_digest()
-            per_spp = tp["median_s"][f"ours-{best}"] / spp
-        ref = reference(ref_fn, ref_label, ref_version, path, per_spp, st["reference_s"], out)
+            ref_label, ref_fn, ref_version = f"ours-{best}", ours_one, _sources_digest()
+        per_spp = tp["median_s"][ref_label] / spp
+        ref = reference(ref_fn, ref_label, ref_version, path, per_spp, st["reference_s"], out,
+                        chunk=1024)
         result["reference"] = {"renderer": ref_label, "spp": ref["spp"], "seconds": ref["seconds"],
                                "cached": ref["cached"],
                                "expected_relmse": expected_relmse(ref["variance"], ref["mean"])}
@@ -372,7 +404,7 @@ def measure_scene(name: str, path: Path, st: dict, python: str, out: Path, log) 
 
         entrants = [(f"ours-{best}", ours_one)]
         for c in configs:
-            if c.label in ("mitsuba-power", "cycles-tree") and not c.failed:
+            if c.label in QUALITY_PEERS and not c.failed:
                 entrants.append((c.label, lambda n, s, c=c: c.render_image(n, s, tmp)))
         quality = {}
         for label, fn in entrants:
@@ -402,7 +434,9 @@ def rows_for(scene: dict, horizon: float) -> list[dict]:
         renderer, config = {"mitsuba-uniform": ("Mitsuba 3", "llvm_ad_rgb, direct, emitters uniform"),
                             "mitsuba-power": ("Mitsuba 3", "llvm_ad_rgb, direct, emitters by power"),
                             "cycles-tree": ("Cycles", "CPU, 0 bounces, light tree"),
-                            "cycles-notree": ("Cycles", "CPU, 0 bounces, no light tree")}[label]
+                            "cycles-notree": ("Cycles", "CPU, 0 bounces, no light tree"),
+                            "luxcore-dlscache": ("LuxCore", "PATHCPU, depth 1, DLS cache"),
+                            "luxcore-logpower": ("LuxCore", "PATHCPU, depth 1, log power")}[label]
         labels[label] = (info.get("renderer", renderer), config)
     rows = []
     for label, (renderer, config) in labels.items():
@@ -460,7 +494,8 @@ def run(quick: bool, out_dir: str | os.PathLike | None = None, python: str | Non
         unavailable.append(f"Mitsuba 3 and Cycles: no peer Python at {python} (python3 -m venv "
                            "/work/bench-venv && /work/bench-venv/bin/pip install -e . mitsuba bpy; "
                            "or set MANYLIGHTS_PEER_PYTHON)")
-    cal = calibrate(python, out, os.cpu_count() or 1, log) if not unavailable else {}
+    cal = (calibrate(python, out, os.cpu_count() or 1, st["calibration_spp"], not quick, log)
+           if not unavailable else {})
     scenes = {}
     for name, path in prepare_scenes(out).items():
         scenes[name] = measure_scene(name, path, st, python, out, log)
@@ -474,8 +509,8 @@ def run(quick: bool, out_dir: str | os.PathLike | None = None, python: str | Non
         f"{st['repeats']} interleaved repeats after a warm-up; spp "
         + ", ".join(f"{k} {v}" for k, v in st["throughput_spp"].items())
         + "; every renderer on all cores (PoCL, Dr.Jit LLVM, Cycles threads = cores)",
-        f"quality: relMSE against one reference per scene (Mitsuba 3 with power-weighted emitters "
-        "where it runs, else our best estimator; other seeds than the curves'); "
+        f"quality: relMSE against one reference per scene (the peer configuration most efficient "
+        "in the samples/s pilot, else our best estimator; other seeds than the curves'); "
         f"renders of 1, 2, 4, ... spp, each timed alone; time to {TARGET} interpolated on the "
         "log-log curve, never extrapolated; bias floor = relMSE(longest render, reference) "
         "- its own noise (two seeds) - the reference's expected relMSE",
@@ -498,7 +533,12 @@ def run(quick: bool, out_dir: str | os.PathLike | None = None, python: str | Non
                      + (f"{cal['cycles_over_ours']:.4f}" if "cycles_over_ours" in cal else "—")
                      + f" (the conversion uses {CYCLES_RADIANCE_PER_STRENGTH:g} radiance per unit "
                      "strength); Mitsuba 3 / ours = "
-                     + (f"{cal['mitsuba_over_ours']:.4f}" if "mitsuba_over_ours" in cal else "—"))
+                     + (f"{cal['mitsuba_over_ours']:.4f}" if "mitsuba_over_ours" in cal else "—")
+                     + ("" if quick else "; LuxCore (emission gain = radiance) / ours = "
+                        + (f"{cal['luxcore_over_ours']:.4f}" if "luxcore_over_ours" in cal else "—")))
+    if quick:
+        unavailable.append("LuxCore: not in --quick (every LuxCore render session rebuilds its "
+                           "DLS cache, several seconds each)")
     notes += target_notes(scenes)
     result = section("Render peers: samples/s and equal-time quality", rows, notes, unavailable,
                      machine=m0, settings=st, calibration=cal,

@@ -171,3 +171,17 @@ def test_agreement_separates_noise_from_bias():
     floor = float(np.mean((0.05 * truth) ** 2 / (ref["mean"] ** 2 + 1e-2)))
     assert biased["bias_floor"] == pytest.approx(floor, rel=0.15)
     np.testing.assert_allclose(biased["mean_ratio"], 1.05, atol=3e-3)
+
+
+@pytest.mark.parametrize("size", [(128, 96), (96, 128)])
+def test_luxcore_camera_spans_the_shorter_side(size):
+    w, h = size
+    sensor = Sensor(to_world=look_at([0.0, 4.4, 7.6], [0.0, 0.3, 0.0], [0.0, 1.0, 0.0]),
+                    fov=55.0, fov_axis="x", width=w, height=h, spp=1)
+    rec = camera_record(sensor)[0]
+    cam = conversion.luxcore_camera(sensor)
+    half = math.tan(math.radians(cam["fov"]) / 2)
+    assert half == pytest.approx(min(float(rec["tan_x"]), float(rec["tan_y"])), rel=1e-6)
+    forward = cam["target"] - cam["origin"]
+    np.testing.assert_allclose(forward, rec["forward"], atol=1e-6)
+    np.testing.assert_allclose(cam["up"], rec["up"], atol=1e-6)

@@ -75,6 +75,17 @@ def blender_camera(sensor) -> BlenderCamera:
     return BlenderCamera(world, 2.0 * math.atan(tan_x), sensor.width, sensor.height)
 
 
+def luxcore_camera(sensor) -> dict:
+    """LuxCore's `perspective` camera for our sensor: a look-at frame and the field of view
+    (degrees) across the shorter image side, which is the side LuxCore's spans."""
+    cam = blender_camera(sensor)
+    tan_x, tan_y = half_angle_tangents(sensor.fov, sensor.fov_axis, sensor.width, sensor.height)
+    origin = cam.matrix_world[:3, 3]
+    return {"origin": origin, "target": origin - cam.matrix_world[:3, 2],
+            "up": cam.matrix_world[:3, 1],
+            "fov": math.degrees(2.0 * math.atan(min(tan_x, tan_y)))}
+
+
 def camera_ray(cam: BlenderCamera, px: float, py: float) -> np.ndarray:
     """Unit world direction through film point (px, py) in pixels from the top-left corner,
     for a Blender camera (local -z looks, +x right, +y up): to test the mapping against

@@ -48,6 +48,11 @@ class MitsubaPeer(PeerProcess):
         return self.call({"op": "render", "spp": spp, "seed": seed, "out": out})
 
 
+# Mitsuba renders a launch's samples as one wavefront (pixels x spp lanes): bigger renders
+# are several launches with seeds of their own, averaged (the independent sampler's samples
+# are i.i.d., so this is the same estimator), all of it timed.
+MAX_SPP_PER_LAUNCH = 128
+
 EMITTER_TAG = re.compile(r"<emitter\b([^>]*?)(/?)>")
 ID_PREFIX = "__peer_emitter_"
 
@@ -121,10 +126,18 @@ def _render(req):
     import mitsuba as mi
     import numpy as np
 
+    spp, seed = int(req["spp"]), int(req["seed"])
     t0 = time.perf_counter()
-    img = mi.render(_state["scene"], integrator=_state["integrator"], spp=int(req["spp"]),
-                    seed=int(req["seed"]))
-    rgb = np.array(img)   # forces the (lazy) evaluation: part of the timed render
+    total, done, launch = None, 0, 0
+    while done < spp:
+        k = min(MAX_SPP_PER_LAUNCH, spp - done)
+        img = mi.render(_state["scene"], integrator=_state["integrator"], spp=k,
+                        seed=seed if launch == 0 else (seed * 7919 + launch) % 2**31)
+        part = np.array(img, np.float64) * k   # forces the (lazy) evaluation: timed
+        total = part if total is None else total + part
+        done += k
+        launch += 1
+    rgb = total / spp
     seconds = time.perf_counter() - t0
     if req.get("out"):
         np.save(req["out"], rgb[..., :3].astype(np.float32))
