@@ -24,6 +24,8 @@ from .options import RenderOptions
 # A region's estimator is chosen from its own trial pixels only when it has this many;
 # with fewer it takes the pilot's (a handful of 8-sample pixels cannot rank estimators).
 MIN_TRIAL_PIXELS = 8
+# Standard errors by which a candidate must beat the pilot's to replace it in a region.
+SWITCH_Z = 2.0
 
 
 def trial_pixels(width: int, height: int, stride: int) -> np.ndarray:
@@ -85,8 +87,13 @@ def choose_estimators(trials: list[Trial], trial_region: np.ndarray, region_ids,
     """For each region id, the index into `trials` of the candidate with the lowest
     relative variance x cost on the region's trial pixels (`trial_region`: each trial
     pixel's region id), all compared on the same pixels; `fallback` where a region has
-    fewer than MIN_TRIAL_PIXELS of them. Candidate `keep` (the pilot's, whose samples a
-    region keeps) has its score multiplied by discount[rid] (<= 1) before the comparison.
+    fewer than MIN_TRIAL_PIXELS of them.
+
+    Candidate `keep` (the pilot's, whose samples a region keeps) is the default: its score
+    is multiplied by discount[rid] (<= 1), and another candidate replaces it only if the
+    ratio of their scores is below 1 by SWITCH_Z standard errors (`_ratio_upper`, paired on
+    the trial pixels): a few 8-sample pixels, with heavy-tailed variances, often rank two
+    estimators the wrong way round, and a switch costs the pilot's samples.
     Also, per region, each candidate's score over the chosen one's (1: the chosen)."""
     choice, scores = {}, {}
     for rid in region_ids:
@@ -96,15 +103,38 @@ def choose_estimators(trials: list[Trial], trial_region: np.ndarray, region_ids,
             choice[rid] = fallback
             scores[rid] = {"trial_pixels": n, "chosen_by": "fallback (too few trial pixels)"}
             continue
-        cost = [t.cost(where) for t in trials]
+        per_pixel = [t.per_sample_relvar[where] * t.seconds_per_sample for t in trials]
         if keep is not None and discount is not None:
-            cost[keep] *= discount.get(rid, 1.0)
-        best = int(np.argmin(cost))
+            per_pixel[keep] = per_pixel[keep] * discount.get(rid, 1.0)
+        cost = [float(p.mean()) for p in per_pixel]
+        if keep is None:
+            best = int(np.argmin(cost))
+        else:
+            def significant(i):
+                return _ratio_upper(per_pixel[i], per_pixel[keep]) < 1.0
+            better = [i for i in range(len(trials)) if i != keep and significant(i)]
+            best = min(better, key=lambda i: cost[i]) if better else keep
         choice[rid] = best
         scores[rid] = {"trial_pixels": n, "chosen_by": "trial",
                        "relative_cost": {t.label: (c / cost[best] if cost[best] > 0 else 1.0)
                                          for t, c in zip(trials, cost)}}
     return choice, scores
+
+
+def _ratio_upper(x: np.ndarray, y: np.ndarray) -> float:
+    """mean(x) / mean(y) plus SWITCH_Z of its standard errors, for paired samples x_i, y_i
+    (the delta method: var R ~ R^2 (var x / mx^2 + var y / my^2 - 2 cov / (mx my)) / n, so
+    that x = 0.5 y on every pixel is certain, however spread the pixels are)."""
+    n = len(x)
+    mx, my = float(x.mean()), float(y.mean())
+    if my <= 0:
+        return math.inf
+    r = mx / my
+    if mx <= 0:
+        return 0.0
+    c = np.cov(x, y, ddof=1)
+    rel = c[0, 0] / mx**2 + c[1, 1] / my**2 - 2 * c[0, 1] / (mx * my)
+    return r + SWITCH_Z * r * math.sqrt(max(rel, 0.0) / n)
 
 
 def allocate(size: dict[int, int], relvar: dict[int, float], cost: dict[int, float],

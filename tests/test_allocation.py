@@ -66,6 +66,21 @@ def test_choose_estimators_compares_on_each_regions_own_pixels():
     assert choose_estimators(trials, region, [0], 0, keep=0, discount={0: 0.95})[0] == {0: 1}
 
 
+def test_choose_estimators_keeps_the_pilots_unless_the_trial_is_conclusive():
+    """Per-pixel variances from 8 samples are noisy: on few pixels another candidate must
+    beat the pilot's by SWITCH_Z standard errors of the paired differences."""
+    rng = np.random.default_rng(3)
+    n = 20
+    region = np.zeros(n, int)
+    base = rng.lognormal(0, 1, n)                # the pixels' own spread, shared by both
+    noisy = base * rng.lognormal(0, 1.0, n)      # B: 8-sample estimates, no better on average
+    trials = [_trial("A", base, 1.0), _trial("B", noisy * 0.9 * base.mean() / noisy.mean(), 1.0)]
+    assert choose_estimators(trials, region, [0], 0)[0] == {0: 1}          # B's mean is lower
+    assert choose_estimators(trials, region, [0], 0, keep=0)[0] == {0: 0}  # not significantly
+    trials[1] = _trial("B", base * 0.5, 1.0)     # twice as good on every pixel
+    assert choose_estimators(trials, region, [0], 0, keep=0)[0] == {0: 1}
+
+
 def test_allocate_follows_sqrt_a_over_c_and_fits_the_budget():
     size = {0: 1000, 1: 500, 2: 100}
     a = {0: 0.01, 1: 0.16, 2: 1.0}
