@@ -7,8 +7,9 @@ fit.
 
 Each size is measured in fresh subprocesses, after the OpenCL context exists (its fixed
 cost is not the scene's):
-- ru_maxrss, in a process without tracemalloc: the growth of the process's peak resident
-  memory after each stage — parsing the scene file (manylights.xmlscene.load_scene),
+- the peak resident memory (VmHWM, reset once the OpenCL context exists, so that the
+  imports' and PoCL's start-up peaks do not hide the scene's), in a process without
+  tracemalloc, less the resident memory before the parse, after each stage — parsing the scene file (manylights.xmlscene.load_scene),
   DeviceScene (the BVH build and the upload), DeviceScene.ensure_structures("alias",
   "tree") — which also counts what PoCL allocates outside Python (on a CPU device its
   buffers are host memory);
@@ -102,10 +103,45 @@ def scene_array_bytes(scene) -> int:
     return int(sum(a.nbytes for a in arrays))
 
 
+def _status_bytes(field: str) -> int | None:
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith(field + ":"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return None
+
+
+def reset_peak_rss() -> bool:
+    """Reset the kernel's record of this process's peak resident memory (Linux >= 4.0:
+    '5' to /proc/self/clear_refs), so that a later peak is the scene's and not that of
+    the imports or the OpenCL start-up before it. False where it cannot be reset."""
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+        return _status_bytes("VmHWM") is not None
+    except OSError:
+        return False
+
+
+def current_rss() -> int:
+    rss = _status_bytes("VmRSS")
+    return rss if rss is not None else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
+def peak_rss() -> int:
+    """Peak resident bytes since the last reset (VmHWM), else since the process began."""
+    hwm = _status_bytes("VmHWM")
+    return hwm if hwm is not None else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
 def _worker(path: str, traced: bool) -> dict:
     """Parse, then build. Traced: tracemalloc starts after the parse (tracing the parser's
     many small objects would make it several times slower) and each later stage's peak is
-    counted on top of the parsed scene's arrays. Untraced: ru_maxrss after each stage."""
+    counted on top of the parsed scene's arrays. Untraced: the peak resident memory after
+    each stage, reset after the OpenCL start-up, less the resident memory then."""
     import gc
     import tracemalloc
     from manylights.device import get_context
@@ -113,10 +149,12 @@ def _worker(path: str, traced: bool) -> dict:
     from manylights.xmlscene import load_scene
     get_context()
 
-    def rss():
-        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    peak_reset = reset_peak_rss()
+    base = current_rss()
 
-    base = rss()
+    def rss():
+        return peak_rss()
+
     stages = {}
     t0 = time.perf_counter()
     scene = load_scene(path)
@@ -141,7 +179,8 @@ def _worker(path: str, traced: bool) -> dict:
     ds = stage("bvh_and_upload", lambda: DeviceScene(scene))
     stage("light_structures", lambda: ds.ensure_structures(["alias", "tree"]))
     return {"triangles": scene.num_triangles, "lights": len(scene.lights), "stages": stages,
-            "scene_array_bytes": kept0, "rss_growth_bytes": rss() - base}
+            "scene_array_bytes": kept0, "rss_growth_bytes": rss() - base,
+            "peak_reset": peak_reset}
 
 
 def _spawn(path: Path, traced: bool) -> dict:
@@ -160,6 +199,9 @@ def measure(kind: str, size: int) -> dict:
         path = make_scene_file(kind, size, Path(tmp))
         traced = _spawn(path, True)
         untraced = _spawn(path, False)
+    if not untraced["peak_reset"]:
+        raise RuntimeError("cannot reset the peak resident memory (/proc/self/clear_refs): "
+                           "ru_maxrss would count the imports' peak, not the scene's")
     stages = {k: dict(v, rss_growth_bytes=untraced["stages"][k]["rss_growth_bytes"],
                       seconds=untraced["stages"][k]["seconds"])
               for k, v in traced["stages"].items()}
@@ -212,9 +254,10 @@ def run(quick: bool = False) -> dict:
              "costs). 'traced peak' is the parsed scene's arrays plus tracemalloc's peak "
              "(numpy and Python objects) during the BVH build and upload and the light "
              "structures (tracemalloc starts after the parse: tracing the parser's many small "
-             "objects makes it several times slower); 'peak RSS growth' is ru_maxrss after "
-             "the build less before the parse, in a process without tracemalloc, and includes "
-             "the parser's peak and PoCL's own copies of the buffers; 'model' is "
+             "objects makes it several times slower); 'peak RSS growth' is the peak resident "
+             "memory (VmHWM, reset after the OpenCL start-up) less the resident memory before "
+             "the parse, in a process without tracemalloc, and includes the parser's peak and "
+             "PoCL's own copies of the buffers; 'model' is "
              "manylights.memory.estimate_scene_bytes (host), which refuses scenes that cannot "
              "fit.",
              "Per light includes the light's two triangles of geometry (its share of the "
