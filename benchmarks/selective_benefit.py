@@ -1,16 +1,21 @@
 """What selective rendering buys: the foveated and variance-driven plans of scenes/plans/
-against a uniform allocation of the same estimator with the same total samples, and
-adaptive sampling against the same.
+against uniform allocations, and adaptive sampling against the same.
 
-For each scene: a reference (a long render of another unbiased estimator, another seed);
-uniform renders at a few spp; the variance-driven plan at a range of budgets; the foveated
-plan; adaptive sampling at one target. Each configuration is rendered with several seeds:
-relMSE (mean over pixels and channels of (x - ref)^2 / (ref^2 + 1e-2)) is averaged over
-them, wall and kernel seconds are their minimum (other work on a shared machine only adds
-time; the median is in the JSON). The time and the samples with which the plan matches the
-uniform allocation's relMSE are read off the plan's (seconds, relMSE) and (spp, relMSE)
-curves, linearly in log-log between measured points
-(manylights.analysis.metrics.time_to_target_detail), never extrapolated.
+For each scene: a reference (a long render of an unbiased estimator, another seed); the
+variance-driven plan at a range of budgets (its regions choose their estimator among the
+plan's candidates: power, ris, ris with 4 candidates); uniform renders at a few spp with
+the plan's default estimator (power: the baseline) and with each candidate (the best of
+them, by relMSE x seconds, is the "best single estimator": against it the plan gains by
+allocation and per-region choice only); the foveated plan; adaptive sampling at one
+target. Each configuration is rendered with several seeds, the seeds outermost so that
+other work on a shared machine falls on every configuration alike: relMSE (mean over
+pixels and channels of (x - ref)^2 / (ref^2 + 1e-2)) is averaged over them, wall and
+kernel seconds are their minimum (other work only adds time; the median is in the JSON).
+The plan's wall time includes its trial and pilot. The time and the samples with which the
+plan matches a uniform allocation's relMSE are read off the plan's (seconds, relMSE) and
+(spp, relMSE) curves, linearly in log-log between measured points
+(manylights.analysis.metrics.time_to_target_detail), never extrapolated ("first-point":
+the plan's cheapest run already does better, so the time is an upper bound).
 
     python benchmarks/selective_benefit.py [--size 128] [--seeds 5] [--json OUT.json]
 
