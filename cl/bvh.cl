@@ -1,11 +1,32 @@
-/* BVH traversal: closest hit for camera rays, any hit for shadow rays. The tree is built on the
- * host (manylights/bvh.py); children are adjacent, the nearer one is visited first. */
+/* BVH traversal: closest hit for camera and BSDF rays, any hit for shadow rays. The tree has
+ * four children a node and packets of four triangles (manylights/wide_bvh.py), so each step
+ * is one float4 slab test and each leaf one float4 triangle test per packet. */
 
-#define BVH_STACK_SIZE 64
+/* 3 entries a level of the wide tree (at most 32 levels) plus one: manylights.wide_bvh. */
+#define WIDE_STACK_SIZE 97
 
 inline float3 safe_inverse(float3 d)
 {
     return (float3)(1.0f / d.x, 1.0f / d.y, 1.0f / d.z);
+}
+
+inline int leaf_first_packet(int ref) { return (-1 - ref) >> 3; }
+inline int leaf_packets(int ref) { return ((-1 - ref) & 7) + 1; }
+
+/* The lane of the smallest t (the first of equals, as a scalar loop keeping t < best would). */
+inline int nearest_lane(float4 t)
+{
+    int lane = 0;
+    float best = t.s0;
+    if (t.s1 < best) { best = t.s1; lane = 1; }
+    if (t.s2 < best) { best = t.s2; lane = 2; }
+    if (t.s3 < best) { lane = 3; }
+    return lane;
+}
+
+inline float lane_of(float4 v, int lane)
+{
+    return lane == 0 ? v.s0 : (lane == 1 ? v.s1 : (lane == 2 ? v.s2 : v.s3));
 }
 
 Hit intersect_closest(const Scene *s, Ray ray)
@@ -17,54 +38,60 @@ Hit intersect_closest(const Scene *s, Ray ray)
     if (s->num_triangles == 0)
         return hit;
     float3 inv_d = safe_inverse(ray.d);
-    RayShear shear = ray_shear(ray.d);
-    int stack[BVH_STACK_SIZE];
+    RayShear shear = ray_shear(ray.o, ray.d);
+    int stack[WIDE_STACK_SIZE];
+    float stack_t[WIDE_STACK_SIZE];
     int sp = 0;
-    int node = 0;
-    if (intersect_box(ray.o, inv_d, vload3(0, s->nodes[0].bmin), vload3(0, s->nodes[0].bmax),
-                      ray.tmin, hit.t) == INFINITY)
-        return hit;
-    for (;;) {
-        global const BVHNode *nd = &s->nodes[node];
-        if (nd->count > 0) {
-            for (int i = nd->first; i < nd->first + nd->count; ++i) {
-                float b1, b2;
-                float t = intersect_triangle(ray.o, &shear, tri_vertex(s->tri_verts, i, 0),
-                                             tri_vertex(s->tri_verts, i, 1),
-                                             tri_vertex(s->tri_verts, i, 2), ray.tmin, hit.t,
-                                             &b1, &b2);
-                if (t > 0.0f) {
-                    hit.t = t;
-                    hit.tri = i;
-                    hit.b1 = b1;
-                    hit.b2 = b2;
+    stack[sp] = 0;
+    stack_t[sp++] = ray.tmin;
+    while (sp > 0) {
+        --sp;
+        /* Skip what the closest hit found since the push already rules out. */
+        if (stack_t[sp] > hit.t)
+            continue;
+        int ref = stack[sp];
+        if (ref >= 0) {
+            global const WideBVHNode *nd = &s->nodes[ref];
+            float4 enter = intersect_boxes(nd, ray.o, inv_d, ray.tmin, hit.t);
+            int4 child = vload4(0, nd->child);
+            /* Push the children hit, farthest first, so the nearest is visited next. */
+            int n = 0;
+            int c[4];
+            float t[4];
+            if (enter.s0 != INFINITY) { c[n] = child.s0; t[n++] = enter.s0; }
+            if (enter.s1 != INFINITY) { c[n] = child.s1; t[n++] = enter.s1; }
+            if (enter.s2 != INFINITY) { c[n] = child.s2; t[n++] = enter.s2; }
+            if (enter.s3 != INFINITY) { c[n] = child.s3; t[n++] = enter.s3; }
+            for (int i = 0; i < n; ++i) {
+                /* Insertion into the stack top, kept in decreasing distance. */
+                int j = sp + i;
+                while (j > sp && stack_t[j - 1] < t[i]) {
+                    stack[j] = stack[j - 1];
+                    stack_t[j] = stack_t[j - 1];
+                    --j;
+                }
+                stack[j] = c[i];
+                stack_t[j] = t[i];
+            }
+            sp += n;
+        } else {
+            int p0 = leaf_first_packet(ref), np = leaf_packets(ref);
+            for (int p = p0; p < p0 + np; ++p) {
+                float4 v, w, det;
+                float4 t = intersect_packet(&s->tri_packets[p], &shear, ray.tmin, hit.t, &v, &w, &det);
+                int lane = nearest_lane(t);
+                float tl = lane_of(t, lane);
+                if (tl != INFINITY) {
+                    float d = lane_of(det, lane);
+                    hit.t = tl;
+                    hit.tri = 4 * p + lane;
+                    hit.b1 = lane_of(v, lane) / d;
+                    hit.b2 = lane_of(w, lane) / d;
                 }
             }
-        } else {
-            int a = nd->first, b = nd->first + 1;
-            global const BVHNode *na = &s->nodes[a];
-            global const BVHNode *nb = &s->nodes[b];
-            float ta = intersect_box(ray.o, inv_d, vload3(0, na->bmin), vload3(0, na->bmax), ray.tmin, hit.t);
-            float tb = intersect_box(ray.o, inv_d, vload3(0, nb->bmin), vload3(0, nb->bmax), ray.tmin, hit.t);
-            if (ta != INFINITY && tb != INFINITY) {
-                if (tb < ta) { int x = a; a = b; b = x; }
-                stack[sp++] = b;
-                node = a;
-                continue;
-            }
-            if (ta != INFINITY) { node = a; continue; }
-            if (tb != INFINITY) { node = b; continue; }
-        }
-        /* Pop, skipping nodes that the hit found since they were pushed already rules out. */
-        for (;;) {
-            if (sp == 0)
-                return hit;
-            node = stack[--sp];
-            global const BVHNode *np = &s->nodes[node];
-            if (intersect_box(ray.o, inv_d, vload3(0, np->bmin), vload3(0, np->bmax), ray.tmin, hit.t) != INFINITY)
-                break;
         }
     }
+    return hit;
 }
 
 /* True when anything lies on the ray strictly between tmin and tmax. */
@@ -73,25 +100,28 @@ bool occluded(const Scene *s, Ray ray)
     if (s->num_triangles == 0)
         return false;
     float3 inv_d = safe_inverse(ray.d);
-    RayShear shear = ray_shear(ray.d);
-    int stack[BVH_STACK_SIZE];
+    RayShear shear = ray_shear(ray.o, ray.d);
+    int stack[WIDE_STACK_SIZE];
     int sp = 0;
     stack[sp++] = 0;
     while (sp > 0) {
-        global const BVHNode *nd = &s->nodes[stack[--sp]];
-        if (intersect_box(ray.o, inv_d, vload3(0, nd->bmin), vload3(0, nd->bmax), ray.tmin, ray.tmax) == INFINITY)
-            continue;
-        if (nd->count > 0) {
-            for (int i = nd->first; i < nd->first + nd->count; ++i) {
-                float b1, b2;
-                if (intersect_triangle(ray.o, &shear, tri_vertex(s->tri_verts, i, 0),
-                                       tri_vertex(s->tri_verts, i, 1), tri_vertex(s->tri_verts, i, 2),
-                                       ray.tmin, ray.tmax, &b1, &b2) > 0.0f)
+        int ref = stack[--sp];
+        if (ref >= 0) {
+            global const WideBVHNode *nd = &s->nodes[ref];
+            float4 enter = intersect_boxes(nd, ray.o, inv_d, ray.tmin, ray.tmax);
+            int4 child = vload4(0, nd->child);
+            if (enter.s0 != INFINITY) stack[sp++] = child.s0;
+            if (enter.s1 != INFINITY) stack[sp++] = child.s1;
+            if (enter.s2 != INFINITY) stack[sp++] = child.s2;
+            if (enter.s3 != INFINITY) stack[sp++] = child.s3;
+        } else {
+            int p0 = leaf_first_packet(ref), np = leaf_packets(ref);
+            for (int p = p0; p < p0 + np; ++p) {
+                float4 v, w, det;
+                float4 t = intersect_packet(&s->tri_packets[p], &shear, ray.tmin, ray.tmax, &v, &w, &det);
+                if (any(t != (float4)(INFINITY)))
                     return true;
             }
-        } else {
-            stack[sp++] = nd->first + 1;
-            stack[sp++] = nd->first;
         }
     }
     return false;

@@ -108,9 +108,9 @@ inline float3 next_event(const Scene *s, const ShadingPoint *sp, Rng *rng, Count
 /* The shading point at a hit; false where the one-sided material faces away from wo. */
 inline bool shading_point(const Scene *s, Ray ray, Hit h, ShadingPoint *sp)
 {
-    float3 v0 = tri_vertex(s->tri_verts, h.tri, 0);
-    float3 v1 = tri_vertex(s->tri_verts, h.tri, 1);
-    float3 v2 = tri_vertex(s->tri_verts, h.tri, 2);
+    float3 v0 = tri_vertex(s->tri_packets, h.tri, 0);
+    float3 v1 = tri_vertex(s->tri_packets, h.tri, 1);
+    float3 v2 = tri_vertex(s->tri_packets, h.tri, 2);
     /* From the barycentrics rather than o + t d: closer to the surface in float32. */
     sp->p = v0 + h.b1 * (v1 - v0) + h.b2 * (v2 - v0);
     sp->n = triangle_normal(v0, v1, v2);

@@ -2,8 +2,8 @@
  * pixel pixels[i] (a region's pixels, or all of them) and writes each sample's radiance, so
  * the host can merge samples in float64 in sample order, whatever the pass size. */
 
-kernel void render_pass(global const float *tri_verts, global const int *tri_material,
-                        global const int *tri_light, global const BVHNode *nodes,
+kernel void render_pass(global const TrianglePacket *tri_packets, global const int *tri_material,
+                        global const int *tri_light, global const WideBVHNode *nodes,
                         global const Material *materials, global const Light *lights,
                         global const AliasEntry *alias, global const LightTreeNode *tree,
                         global const ulong *tree_trails, global float *cdf_scratch,
@@ -17,7 +17,7 @@ kernel void render_pass(global const float *tri_verts, global const int *tri_mat
         return;
     uint i = item0 + gid;   /* launches may cover a pass's pixels in chunks */
     Scene s;
-    s.tri_verts = tri_verts;
+    s.tri_packets = tri_packets;
     s.tri_material = tri_material;
     s.tri_light = tri_light;
     s.nodes = nodes;

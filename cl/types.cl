@@ -3,12 +3,23 @@
  * and offsetof. Stored vectors are float[3] (never float3, whose size is 16 bytes) and are
  * loaded with vload3. */
 
+/* The BVH, four children a node (manylights/wide_bvh.py): child k's box is
+ * bounds[axis][0 = min, 1 = max][k], so one float4 slab test checks all four. child[k] >= 0 is
+ * an interior node, EMPTY_CHILD no child, and any other negative value a leaf of packets,
+ * -1 - (first_packet * 8 + packets - 1). */
 typedef struct {
-    float bmin[3];
-    int first;   /* interior: index of the left child (the right is first + 1); leaf: first triangle */
-    float bmax[3];
-    int count;   /* 0 for an interior node, else the number of triangles in the leaf */
-} BVHNode;
+    float bounds[3][2][4];
+    int child[4];
+    int pad[4];
+} WideBVHNode;
+
+#define EMPTY_CHILD (-2147483647 - 1)
+
+/* Four triangles, v[vertex][axis][lane], for one float4 Woop test; triangle 4 * packet + lane.
+ * Unused lanes hold a triangle of zero area (one vertex three times). */
+typedef struct {
+    float v[3][3][4];
+} TrianglePacket;
 
 #define LIGHT_PARALLELOGRAM 0
 #define LIGHT_TRIANGLE 1
@@ -75,10 +86,10 @@ typedef struct {
 
 /* The scene as the kernels see it: a private struct of pointers into global buffers. */
 typedef struct {
-    global const float *tri_verts;   /* 9 floats per triangle, in BVH order */
-    global const int *tri_material;  /* BVH order */
-    global const int *tri_light;     /* BVH order; NO_LIGHT where the triangle does not emit */
-    global const BVHNode *nodes;
+    global const TrianglePacket *tri_packets;
+    global const int *tri_material;  /* triangle (packet slot) order */
+    global const int *tri_light;     /* slot order; NO_LIGHT where the triangle does not emit */
+    global const WideBVHNode *nodes;
     global const Material *materials;
     global const Light *lights;
     global const AliasEntry *alias;         /* power, ris (power source) */

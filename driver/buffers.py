@@ -9,8 +9,8 @@ import math
 
 import numpy as np
 
-from .bvh import BVH_NODE_DTYPE
 from .scene import LIGHT_POINT, Lights, Scene, Sensor
+from .wide_bvh import TRIANGLE_PACKET_DTYPE, WIDE_BVH_NODE_DTYPE
 
 LIGHT_DTYPE = np.dtype([("p", "<f4", (3,)), ("type", "<i4"),
                         ("e1", "<f4", (3,)), ("area", "<f4"),
@@ -34,7 +34,8 @@ LIGHT_TREE_NODE_DTYPE = np.dtype([("bmin", "<f4", (3,)), ("phi", "<f4"),
                                   ("pad0", "<i4"), ("pad1", "<i4")])
 
 # struct name in cl/types.cl -> dtype, for the layout test
-STRUCTS = {"BVHNode": BVH_NODE_DTYPE, "Light": LIGHT_DTYPE, "Material": MATERIAL_DTYPE,
+STRUCTS = {"WideBVHNode": WIDE_BVH_NODE_DTYPE, "TrianglePacket": TRIANGLE_PACKET_DTYPE,
+           "Light": LIGHT_DTYPE, "Material": MATERIAL_DTYPE,
            "Camera": CAMERA_DTYPE, "AliasEntry": ALIAS_DTYPE,
            "LightTreeNode": LIGHT_TREE_NODE_DTYPE}
 

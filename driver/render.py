@@ -18,7 +18,7 @@ from . import estimators as est
 from .accumulate import Accumulator
 from .alias import build_alias_table
 from .buffers import camera_record, light_power, light_records, material_records
-from .bvh import BVH_NODE_DTYPE, build_bvh
+from .bvh import build_bvh
 from .device import get_context
 from .errors import ManylightsError
 from .kernels import build, render_program_spec
@@ -26,6 +26,7 @@ from .memory import check_pass_fits, check_scene_fits, device_memory_errors
 from .options import RenderOptions
 from .progress import Progress
 from .scene import Scene
+from .wide_bvh import build_wide_bvh
 
 LOCAL_SIZE = 64
 # Samples (pixels x spp, weighted by shadow rays per sample) one pass aims at: big enough to
@@ -84,14 +85,19 @@ class DeviceScene:
         check_scene_fits(scene.num_triangles, len(scene.lights), (), self.ctx)
         t0 = time.perf_counter()
         self.bvh = build_bvh(scene.triangles)
+        self.wide_bvh = wide = build_wide_bvh(self.bvh, scene.triangles)
         self.bvh_seconds = time.perf_counter() - t0
-        order = self.bvh.order
+        slot = wide.slot_triangle
+        pad = slot < 0
         ctx = self.ctx
         self.buffers = {
-            "tri_verts": _upload(ctx, np.asarray(scene.triangles[order], np.float32).reshape(-1)),
-            "tri_material": _upload(ctx, np.asarray(scene.tri_material[order], np.int32)),
-            "tri_light": _upload(ctx, np.asarray(scene.tri_light[order], np.int32)),
-            "nodes": _upload(ctx, np.asarray(self.bvh.nodes, BVH_NODE_DTYPE)),
+            "tri_packets": _upload(ctx, wide.packets),
+            # Padding slots are never hit (zero area); material 0 and no light keep them valid.
+            "tri_material": _upload(ctx, np.where(pad, 0, np.asarray(scene.tri_material, np.int32)[
+                np.maximum(slot, 0)] if scene.num_triangles else 0).astype(np.int32)),
+            "tri_light": _upload(ctx, np.where(pad, -1, np.asarray(scene.tri_light, np.int32)[
+                np.maximum(slot, 0)] if scene.num_triangles else -1).astype(np.int32)),
+            "nodes": _upload(ctx, wide.nodes),
             "materials": _upload(ctx, material_records(scene)),
             "lights": _upload(ctx, light_records(scene.lights)),
             "camera": _upload(ctx, camera_record(scene.sensor)),
@@ -214,7 +220,7 @@ class Renderer:
         for item0 in range(0, n, self.max_items):
             items = min(self.max_items, n - item0)
             self.kernel.set_args(
-                b["tri_verts"], b["tri_material"], b["tri_light"], b["nodes"], b["materials"],
+                b["tri_packets"], b["tri_material"], b["tri_light"], b["nodes"], b["materials"],
                 b["lights"], b["alias"], b["tree"], b["tree_trails"], b["cdf_scratch"],
                 np.int32(self.scene.num_triangles), np.int32(len(self.scene.lights)),
                 b["camera"], pix_buf, np.uint32(item0), np.uint32(items), np.uint32(n),

@@ -367,7 +367,7 @@ inline Scene tree_scene(global const Light *lights, int num_lights,
                         global const LightTreeNode *tree, global const ulong *trails)
 {
     Scene s;
-    s.tri_verts = 0;
+    s.tri_packets = 0;
     s.tri_material = 0;
     s.tri_light = 0;
     s.nodes = 0;

@@ -5,17 +5,19 @@ import pyopencl as cl
 import pytest
 
 from manylights.bvh import build_bvh, intersect_brute
+from manylights.wide_bvh import build_wide_bvh
 
 from clprograms import build_test_program
 
 KERNEL = """
-kernel void trace(global const float *tri_verts, global const BVHNode *nodes, int num_triangles,
+kernel void trace(global const TrianglePacket *tri_packets, global const WideBVHNode *nodes,
+                  int num_triangles,
                   global const float *rays, global float *t_out, global int *tri_out,
                   global int *occluded_out)
 {
     uint i = get_global_id(0);
     Scene s;
-    s.tri_verts = tri_verts;
+    s.tri_packets = tri_packets;
     s.nodes = nodes;
     s.num_triangles = num_triangles;
     s.num_lights = 0;
@@ -45,13 +47,13 @@ def triangle_soup(rng, n, kind):
 def trace(ctx, tris, o, d, tmin, tmax):
     queue = cl.CommandQueue(ctx)
     bvh = build_bvh(tris)
+    wide = build_wide_bvh(bvh, tris)
     prg = build_test_program(ctx, KERNEL, files=["types.cl", "geometry.cl", "bvh.cl"])
     mf = cl.mem_flags
-    verts = np.ascontiguousarray(tris[bvh.order], np.float32).reshape(-1)
     rays = np.zeros((len(o), 8), np.float32)
     rays[:, :3], rays[:, 3:6], rays[:, 6], rays[:, 7] = o, d, tmin, tmax
     ins = [cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=a)
-           for a in (verts if verts.size else np.zeros(9, np.float32), bvh.nodes, rays)]
+           for a in (wide.packets, wide.nodes, rays)]
     t = np.empty(len(o), np.float32)
     tri = np.empty(len(o), np.int32)
     occ = np.empty(len(o), np.int32)
@@ -59,8 +61,8 @@ def trace(ctx, tris, o, d, tmin, tmax):
     prg.trace(queue, (len(o),), None, ins[0], ins[1], np.int32(len(tris)), ins[2], *outs)
     for a, b in zip((t, tri, occ), outs):
         cl.enqueue_copy(queue, a, b)
-    # Map reordered triangle indices back to the input's.
-    order = np.append(bvh.order, -1)  # index -1 (no hit) maps to -1
+    # Map packet slots back to the input's triangles.
+    order = np.append(wide.slot_triangle, -1)  # index -1 (no hit) maps to -1
     orig = order[tri]
     return t.astype(np.float64), orig, occ.astype(bool)
 
