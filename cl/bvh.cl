@@ -29,13 +29,15 @@ inline float lane_of(float4 v, int lane)
     return lane == 0 ? v.s0 : (lane == 1 ? v.s1 : (lane == 2 ? v.s2 : v.s3));
 }
 
-Hit intersect_closest(const Scene *s, Ray ray)
+/* Closest hit in one BVH (the scene's, or the emitters' alone); hit.tri is a packet slot. */
+Hit closest_hit(global const WideBVHNode *nodes, global const TrianglePacket *packets,
+                int num_triangles, Ray ray)
 {
     Hit hit;
     hit.t = ray.tmax;
     hit.tri = NO_HIT;
     hit.b1 = hit.b2 = 0.0f;
-    if (s->num_triangles == 0)
+    if (num_triangles == 0)
         return hit;
     float3 inv_d = safe_inverse(ray.d);
     RayShear shear = ray_shear(ray.o, ray.d);
@@ -51,7 +53,7 @@ Hit intersect_closest(const Scene *s, Ray ray)
             continue;
         int ref = stack[sp];
         if (ref >= 0) {
-            global const WideBVHNode *nd = &s->nodes[ref];
+            global const WideBVHNode *nd = &nodes[ref];
             float4 enter = intersect_boxes(nd, ray.o, inv_d, ray.tmin, hit.t);
             int4 child = vload4(0, nd->child);
             /* Push the children hit, farthest first, so the nearest is visited next. */
@@ -78,7 +80,7 @@ Hit intersect_closest(const Scene *s, Ray ray)
             int p0 = leaf_first_packet(ref), np = leaf_packets(ref);
             for (int p = p0; p < p0 + np; ++p) {
                 float4 v, w, det;
-                float4 t = intersect_packet(&s->tri_packets[p], &shear, ray.tmin, hit.t, &v, &w, &det);
+                float4 t = intersect_packet(&packets[p], &shear, ray.tmin, hit.t, &v, &w, &det);
                 int lane = nearest_lane(t);
                 float tl = lane_of(t, lane);
                 if (tl != INFINITY) {
@@ -92,6 +94,11 @@ Hit intersect_closest(const Scene *s, Ray ray)
         }
     }
     return hit;
+}
+
+Hit intersect_closest(const Scene *s, Ray ray)
+{
+    return closest_hit(s->nodes, s->tri_packets, s->num_triangles, ray);
 }
 
 /* True when anything lies on the ray strictly between tmin and tmax. */

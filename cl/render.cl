@@ -7,7 +7,10 @@ kernel void render_pass(global const TrianglePacket *tri_packets, global const i
                         global const Material *materials, global const Light *lights,
                         global const AliasEntry *alias, global const LightTreeNode *tree,
                         global const ulong *tree_trails, global float *cdf_scratch,
-                        int num_triangles, int num_lights, global const Camera *camera,
+                        global const TrianglePacket *emitter_packets,
+                        global const WideBVHNode *emitter_nodes, global const int *emitter_light,
+                        int num_triangles, int num_lights, int num_emitter_triangles,
+                        global const Camera *camera,
                         global const uint *pixels, uint item0, uint num_items,
                         uint num_pixels, uint seed, uint sample0,
                         uint num_samples, global float *out, global uint *counters_out)
@@ -28,6 +31,10 @@ kernel void render_pass(global const TrianglePacket *tri_packets, global const i
     s.tree_trails = tree_trails;
     /* Only contribution-cdf uses it: N floats per work-item. */
     s.cdf = cdf_scratch + (size_t)gid * (size_t)(CDF_SCRATCH ? num_lights : 0);
+    s.emitter_packets = emitter_packets;
+    s.emitter_nodes = emitter_nodes;
+    s.emitter_light = emitter_light;
+    s.num_emitter_triangles = num_emitter_triangles;
     s.num_triangles = num_triangles;
     s.num_lights = num_lights;
     uint pixel = pixels[i];

@@ -96,8 +96,13 @@ typedef struct {
     global const LightTreeNode *tree;       /* tree, ris (tree source) */
     global const ulong *tree_trails;        /* per light: the branches from the root to it */
     global float *cdf;                      /* contribution-cdf: this work-item's N floats */
+    /* direct with MIS: a BVH of the emitting triangles alone, and each slot's light. */
+    global const TrianglePacket *emitter_packets;
+    global const WideBVHNode *emitter_nodes;
+    global const int *emitter_light;
     int num_triangles;
     int num_lights;
+    int num_emitter_triangles;
 } Scene;
 
 typedef struct {

@@ -101,6 +101,8 @@ def render_program_spec(scene: Scene, options: RenderOptions | str) -> ProgramSp
         notes.append(f"mis off: {e.name} has no tractable pmf to weight BSDF samples with")
     if options.mis and e.mis and has_area:
         defines.append("MIS")
+        if integrator == "direct":
+            structures.append("emitters")
     if options.shadow_rays != 1:
         defines.append(f"SHADOW_RAYS={options.shadow_rays}")
     if e.name == "contribution-cdf":

@@ -34,6 +34,10 @@ LOCAL_SIZE = 64
 SAMPLES_PER_PASS = 1 << 20
 
 
+# Buffers of the structures a program may read (placeholders where it does not), by name.
+STRUCTURE_BUFFERS = ("alias", "tree", "tree_trails", "emitter_packets", "emitter_nodes",
+                     "emitter_light")
+
 # Per work-item counters the kernel writes (cl/types.cl, struct Counters), in order.
 COUNTERS = ("shadow_rays", "dropped_zero_distance", "dropped_infinite_pdf")
 
@@ -58,6 +62,11 @@ def light_structures(scene: Scene, names) -> dict[str, np.ndarray]:
     out = {}
     if "alias" in names:
         out["alias"] = build_alias_table(light_power(scene.lights))
+    if "emitters" in names:
+        from .wide_bvh import build_emitter_bvh
+        wide, light = build_emitter_bvh(scene.triangles, scene.tri_light)
+        out["emitter_packets"], out["emitter_nodes"], out["emitter_light"] = (
+            wide.packets, wide.nodes, light)
     if "tree" in names:
         from .lighttree import build_light_tree
         tree = build_light_tree(scene.lights)
@@ -104,6 +113,7 @@ class DeviceScene:
         }
         self._dummy = _upload(ctx, np.zeros(1, np.int32))
         self.structure_seconds = {}
+        self._built = set()
 
     def structure(self, name: str):
         """The buffer of light structure `name` ('alias', 'tree', 'tree_trails'), built on
@@ -113,7 +123,7 @@ class DeviceScene:
         return self.buffers[name]
 
     def ensure_structures(self, names) -> None:
-        missing = [n for n in names if n not in self.buffers]
+        missing = [n for n in names if n not in self.buffers and n not in self._built]
         if not missing:
             return
         check_scene_fits(self.scene.num_triangles, len(self.scene.lights),
@@ -123,6 +133,7 @@ class DeviceScene:
         for k, a in light_structures(self.scene, missing).items():
             self.buffers[k] = _upload(self.ctx, a)
         for n in missing:
+            self._built.add(n)
             self.structure_seconds[n] = time.perf_counter() - t0
 
 
@@ -145,8 +156,9 @@ class Renderer:
         self.bvh, self.bvh_seconds = ds.bvh, ds.bvh_seconds
         ds.ensure_structures(self.spec.structures)
         self.buffers = dict(ds.buffers)
-        for name in ("alias", "tree", "tree_trails"):
+        for name in STRUCTURE_BUFFERS:
             self.buffers[name] = ds.structure(name)
+        self.num_emitter_triangles = int((np.asarray(scene.tri_light) >= 0).sum())
         self.width = scene.sensor.width
         self.height = scene.sensor.height
         self.num_pixels = self.width * self.height
@@ -222,7 +234,9 @@ class Renderer:
             self.kernel.set_args(
                 b["tri_packets"], b["tri_material"], b["tri_light"], b["nodes"], b["materials"],
                 b["lights"], b["alias"], b["tree"], b["tree_trails"], b["cdf_scratch"],
+                b["emitter_packets"], b["emitter_nodes"], b["emitter_light"],
                 np.int32(self.scene.num_triangles), np.int32(len(self.scene.lights)),
+                np.int32(self.num_emitter_triangles),
                 b["camera"], pix_buf, np.uint32(item0), np.uint32(items), np.uint32(n),
                 np.uint32(seed), np.uint32(sample0), np.uint32(count), out_buf, counters_buf)
             global_size = ((items + LOCAL_SIZE - 1) // LOCAL_SIZE) * LOCAL_SIZE

@@ -143,5 +143,19 @@ def build_wide_bvh(bvh: BVH, triangles: np.ndarray) -> WideBVH:
     return WideBVH(wide, packets, slot_triangle.astype(np.int32), depth)
 
 
+def build_emitter_bvh(triangles: np.ndarray, tri_light: np.ndarray):
+    """A wide BVH over the emitting triangles only, and each of its slots' light (-1 for
+    padding): the direct integrator's BSDF rays look for the nearest emitter in it first, and
+    test the full scene for occlusion only up to that emitter, which most rays never reach."""
+    from .bvh import build_bvh
+    emitting = np.nonzero(np.asarray(tri_light) >= 0)[0]
+    sub = np.asarray(triangles)[emitting]
+    wide = build_wide_bvh(build_bvh(sub), sub)
+    slot = wide.slot_triangle
+    light = np.where(slot >= 0, np.asarray(tri_light)[emitting[np.maximum(slot, 0)]]
+                     if emitting.size else -1, -1).astype(np.int32)
+    return wide, light
+
+
 def packets_of_node(count):
     return np.maximum((np.asarray(count) + 3) // 4, 1)

@@ -25,14 +25,22 @@ float3 radiance(const Scene *s, Ray ray, Rng *rng, Counters *counters)
     r.d = wi;
     r.tmin = 0.0f;
     r.tmax = INFINITY;
-    Hit h2 = intersect_closest(s, r);
-    if (h2.tri == NO_HIT)
+    /* Only emission found by this ray counts, so look for the nearest emitter first, in the
+     * emitters' own BVH, and test the scene for anything in front of it only when there is
+     * one: the same answer as the scene's closest hit (bar exact ties), but most BSDF rays
+     * never come near a light and stop after a few boxes. */
+    Hit he = closest_hit(s->emitter_nodes, s->emitter_packets, s->num_emitter_triangles, r);
+    if (he.tri == NO_HIT)
         return L;
-    float3 Le = hit_emission(s, h2, -wi, &light);
-    if (light != NO_LIGHT) {
-        /* f cos / pdf = albedo for a cosine-sampled Lambertian direction. */
-        L += sp.albedo * Le * bsdf_hit_weight(s, &sp, light, wi, h2.t, pdf);
-    }
+    light = s->emitter_light[he.tri];
+    global const Light *hl = &s->lights[light];
+    if (!(dot(vload3(0, hl->n), -wi) > 0.0f))
+        return L;
+    r.tmax = he.t;
+    if (occluded(s, r))
+        return L;
+    /* f cos / pdf = albedo for a cosine-sampled Lambertian direction. */
+    L += sp.albedo * vload3(0, hl->emission) * bsdf_hit_weight(s, &sp, light, wi, he.t, pdf);
 #endif
     return L;
 }
