@@ -5,16 +5,16 @@
 /* 3 entries a level of the wide tree (at most 32 levels) plus one: manylights.wide_bvh. */
 #define WIDE_STACK_SIZE 97
 
-inline float3 safe_inverse(float3 d)
+ALWAYS_INLINE float3 safe_inverse(float3 d)
 {
     return (float3)(1.0f / d.x, 1.0f / d.y, 1.0f / d.z);
 }
 
-inline int leaf_first_packet(int ref) { return (-1 - ref) >> 3; }
-inline int leaf_packets(int ref) { return ((-1 - ref) & 7) + 1; }
+ALWAYS_INLINE int leaf_first_packet(int ref) { return (-1 - ref) >> 3; }
+ALWAYS_INLINE int leaf_packets(int ref) { return ((-1 - ref) & 7) + 1; }
 
 /* The lane of the smallest t (the first of equals, as a scalar loop keeping t < best would). */
-inline int nearest_lane(float4 t)
+ALWAYS_INLINE int nearest_lane(float4 t)
 {
     int lane = 0;
     float best = t.s0;
@@ -24,7 +24,7 @@ inline int nearest_lane(float4 t)
     return lane;
 }
 
-inline float lane_of(float4 v, int lane)
+ALWAYS_INLINE float lane_of(float4 v, int lane)
 {
     return lane == 0 ? v.s0 : (lane == 1 ? v.s1 : (lane == 2 ? v.s2 : v.s3));
 }

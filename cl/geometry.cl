@@ -8,7 +8,7 @@
  * there (zeros pass the sign test). */
 
 /* Vertex k of triangle `tri` (slot 4 * packet + lane). */
-inline float3 tri_vertex(global const TrianglePacket *packets, int tri, int k)
+ALWAYS_INLINE float3 tri_vertex(global const TrianglePacket *packets, int tri, int k)
 {
     global const TrianglePacket *p = &packets[tri >> 2];
     int lane = tri & 3;
@@ -23,12 +23,12 @@ typedef struct {
     float ox, oy, oz;  /* the origin's kx, ky, kz components */
 } RayShear;
 
-inline float component(float3 v, int k)
+ALWAYS_INLINE float component(float3 v, int k)
 {
     return k == 0 ? v.x : (k == 1 ? v.y : v.z);
 }
 
-inline RayShear ray_shear(float3 o, float3 d)
+ALWAYS_INLINE RayShear ray_shear(float3 o, float3 d)
 {
     RayShear r;
     float ax = fabs(d.x), ay = fabs(d.y), az = fabs(d.z);
@@ -53,7 +53,7 @@ inline RayShear ray_shear(float3 o, float3 d)
 /* The four triangles of a packet against one ray: returns each lane's t where it hits in
  * (tmin, tmax), else INFINITY; *u, *v, *w are the unnormalised barycentrics (of v0, v1, v2)
  * and *det their sum. Per lane, exactly the scalar test's operations in the same order. */
-inline float4 intersect_packet(global const TrianglePacket *p, const RayShear *r, float tmin,
+ALWAYS_INLINE float4 intersect_packet(global const TrianglePacket *p, const RayShear *r, float tmin,
                                float tmax, float4 *v_out, float4 *w_out, float4 *det_out)
 {
     #pragma OPENCL FP_CONTRACT OFF
@@ -79,7 +79,7 @@ inline float4 intersect_packet(global const TrianglePacket *p, const RayShear *r
     return select((float4)(INFINITY), t, hit);
 }
 
-inline float3 triangle_normal(float3 v0, float3 v1, float3 v2)
+ALWAYS_INLINE float3 triangle_normal(float3 v0, float3 v1, float3 v2)
 {
     return normalize(cross(v1 - v0, v2 - v0));
 }
@@ -90,7 +90,7 @@ inline float3 triangle_normal(float3 v0, float3 v1, float3 v2)
  * node's faces (a box around a planar face has no thickness), and a ray that hits such a
  * triangle near an edge could otherwise miss the box, and leak through a closed surface.
  * Returns each child's entry distance, INFINITY where it is missed or absent. */
-inline float4 intersect_boxes(global const WideBVHNode *nd, float3 o, float3 inv_d, float tmin,
+ALWAYS_INLINE float4 intersect_boxes(global const WideBVHNode *nd, float3 o, float3 inv_d, float tmin,
                               float tmax)
 {
     const float widen = 1.0f + 2.0f * 3.0f * 0x1.0p-24f / (1.0f - 3.0f * 0x1.0p-24f);

@@ -26,19 +26,24 @@ inline Rng rng_init(uint seed, uint stream, uint pixel, uint sample)
     return r;
 }
 
-/* 24 random bits scaled by 2^-24: uniform on [0, 1 - 2^-24], so u never reaches 1. */
-inline float rng_next(Rng *r)
+/* The next block of four words: once every four numbers, so left a call. */
+__attribute__((noinline)) void rng_refill(Rng *r)
 {
-    if (r->used == 4) {
-        r->out = philox4x32(r->ctr, r->key);
-        r->ctr.v[2] += 1u;
-        r->used = 0;
-    }
+    r->out = philox4x32(r->ctr, r->key);
+    r->ctr.v[2] += 1u;
+    r->used = 0;
+}
+
+/* 24 random bits scaled by 2^-24: uniform on [0, 1 - 2^-24], so u never reaches 1. */
+ALWAYS_INLINE float rng_next(Rng *r)
+{
+    if (r->used == 4)
+        rng_refill(r);
     uint x = r->out.v[r->used++];
     return (float)(x >> 8) * 0x1.0p-24f;
 }
 
-inline float2 rng_next2(Rng *r)
+ALWAYS_INLINE float2 rng_next2(Rng *r)
 {
     float a = rng_next(r);
     float b = rng_next(r);
@@ -48,7 +53,7 @@ inline float2 rng_next2(Rng *r)
 /* Two 24-bit uniforms as one 48-bit integer, for choices that need more than a float's
  * precision: with 10^6 lights, floor(u * N) from 24 bits would give some lights 16 chances in
  * 2^24 and others 17 (a 6 % bias). */
-inline ulong u48(float2 u)
+ALWAYS_INLINE ulong u48(float2 u)
 {
     return ((ulong)(u.x * 0x1.0p24f) << 24) | (ulong)(u.y * 0x1.0p24f);
 }
