@@ -3,10 +3,6 @@
  * and offsetof. Stored vectors are float[3] (never float3, whose size is 16 bytes) and are
  * loaded with vload3. */
 
-/* For the small functions of the traversal and the RNG: PoCL's inliner leaves some of them
- * as calls (just over its cost threshold), and a call per box test or random number,
- * with its arguments through memory, costs more than the test. */
-#define ALWAYS_INLINE inline __attribute__((always_inline))
 
 /* The BVH, four children a node (manylights/wide_bvh.py): child k's box is
  * bounds[axis][0 = min, 1 = max][k], so one float4 slab test checks all four. child[k] >= 0 is

@@ -32,9 +32,13 @@ def cl_source(name: str) -> str:
     return resources.files("manylights.cl").joinpath(name).read_text(encoding="utf-8")
 
 
+# Prepended to every program (tests' small ones too): inline versions of hot builtins.
+PRELUDE = "inline_builtins.cl"
+
+
 def assemble(files: list[str]) -> str:
     parts = []
-    for f in files:
+    for f in [PRELUDE] + [f for f in files if f != PRELUDE]:
         parts.append(f'#line 1 "{f}"\n{cl_source(f)}\n')
     return "".join(parts)
 
