@@ -77,6 +77,9 @@ OVERLOAD float ml_copysign(float x, float y)
  * root; the zero vector stays zero. */
 OVERLOAD float3 ml_normalize(float3 v)
 {
+    float d = ml_dot(v, v);
+    if (d > 0x1.0p-100f && d < 0x1.0p100f)   /* no underflow or overflow: the direct way */
+        return v * (1.0f / ml_sqrt(d));
     float m = ml_fmax(ml_fmax(ml_fabs(v.x), ml_fabs(v.y)), ml_fabs(v.z));
     if (!(m > 0.0f))
         return v;

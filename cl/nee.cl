@@ -69,11 +69,30 @@ float3 direct_from_light(const Scene *s, const ShadingPoint *sp, int light, floa
     return value * (w / pmf);
 }
 
+/* cos(2 pi u) and sin(2 pi u) for u in [0, 1): reduced exactly to r in [-pi/4, pi/4] about
+ * the nearest multiple of pi/2, then Taylor series to degree 10 and 9 (truncation below 2e-9),
+ * about as accurate as float32 allows. The builtins sin and cos are library calls on PoCL
+ * (with a general argument reduction), and were a fifth of a direct sample's time. */
+ALWAYS_INLINE float2 cos_sin_turns(float u)
+{
+    float x = 4.0f * u;                  /* exact */
+    float k = (float)(int)(x + 0.5f);    /* nearest integer (x >= 0; rint is a call) */
+    float r = (x - k) * M_PI_2_F;        /* x - k is exact: |x - k| <= 1/2 (+ 1 ulp) */
+    float r2 = r * r;
+    float c = 1.0f + r2 * (-1.0f / 2 + r2 * (1.0f / 24 + r2 * (-1.0f / 720 + r2 * (1.0f / 40320
+              + r2 * (-1.0f / 3628800)))));
+    float s = r * (1.0f + r2 * (-1.0f / 6 + r2 * (1.0f / 120 + r2 * (-1.0f / 5040
+              + r2 * (1.0f / 362880)))));
+    int q = (int)k & 3;
+    return q == 0 ? (float2)(c, s) : (q == 1 ? (float2)(-s, c) : (q == 2 ? (float2)(-c, -s)
+                                                                         : (float2)(s, -c)));
+}
+
 /* Cosine-weighted direction about sp->n; pdf = cos / pi. */
 inline float3 sample_lambert(const ShadingPoint *sp, float2 u, float *pdf)
 {
     float r = sqrt(u.x);
-    float phi = 2.0f * M_PI_F * u.y;
+    float2 cs = cos_sin_turns(u.y);
     float3 n = sp->n;
     /* Duff et al. 2017: an orthonormal basis without a branch on the normal's direction. */
     float sign = copysign(1.0f, n.z);
@@ -82,7 +101,7 @@ inline float3 sample_lambert(const ShadingPoint *sp, float2 u, float *pdf)
     float3 t = (float3)(1.0f + sign * n.x * n.x * a, sign * b, -sign * n.x);
     float3 bt = (float3)(b, sign + n.y * n.y * a, -n.y);
     float z = sqrt(fmax(0.0f, 1.0f - u.x));
-    float3 wi = normalize(r * cos(phi) * t + r * sin(phi) * bt + z * n);
+    float3 wi = normalize(r * cs.x * t + r * cs.y * bt + z * n);
     *pdf = fmax(dot(wi, n), 0.0f) * M_1_PI_F;
     return wi;
 }
