@@ -15,8 +15,8 @@ import manylights.lighttree as lighttree
 from manylights.analysis.stats import chi2_test, sidak_alpha
 from manylights.buffers import LIGHT_TREE_NODE_DTYPE, light_power, light_records
 from manylights.kernels import COMMON_HEAD
-from manylights.lighttree import (DEPTH_LIMIT, NOT_IN_TREE, build_light_tree, light_bounds,
-                                  node_importance)
+from manylights.lighttree import (DEPTH_LIMIT, NOT_IN_TREE, bounding_spheres, build_light_tree,
+                                  light_bounds, node_importance)
 from manylights.scene import LIGHT_PARALLELOGRAM, LIGHT_POINT, LIGHT_TRIANGLE, Lights
 
 from clprograms import build_test_program
@@ -147,8 +147,8 @@ def check_tree(lights, tree):
     assert np.all(tree.trails[ids] >> np.uint64(63) == 0)
     assert np.all(tree.trails[ids] >> depth_of[reached].astype(np.uint64) == 0)
 
-    # Interior: phi is the float64 sum of the children's (before the cast), boxes contain the
-    # children's, stored phi is the float32 of it.
+    # Interior: phi is the float64 sum of the children's (before the cast), stored phi is the
+    # float32 of it.
     inner = np.flatnonzero(nodes["is_leaf"] == 0)
     a = nodes["child"][inner].astype(np.int64)
     phi = tree.phi64
@@ -156,22 +156,31 @@ def check_tree(lights, tree):
     np.testing.assert_allclose(phi[leaf], power[light_of_leaf], rtol=1e-15)
     np.testing.assert_allclose(nodes["phi"], phi, rtol=1e-7)
     assert np.all(nodes["phi"] > 0)
-    for c in (a, a + 1):
-        assert np.all(nodes["bmin"][inner] <= nodes["bmin"][c])
-        assert np.all(nodes["bmax"][inner] >= nodes["bmax"][c])
-    # Leaf boxes contain the light's vertices (from its float32 record); leaf cones are the
-    # light's normal (area) or the whole sphere (point).
-    for k in range(min(M, 300)):
-        lf, l = leaf[k], light_of_leaf[k]
-        v = np.array(vertices(lights, l))
-        assert np.all(nodes["bmin"][lf] <= v) and np.all(v <= nodes["bmax"][lf])
+    # Leaf cones are the light's normal (area) or the whole sphere (point); sin_theta_o is
+    # the sine of the stored cos_theta_o.
     lt = lights.type[light_of_leaf]
     area = lt != LIGHT_POINT
     np.testing.assert_array_equal(nodes["cos_theta_o"][leaf[area]], 1.0)
     np.testing.assert_array_equal(nodes["w"][leaf[area]],
                                   lights.normal[light_of_leaf[area]].astype(np.float32))
     np.testing.assert_array_equal(nodes["cos_theta_o"][leaf[~area]], -1.0)
-    assert np.all(nodes["cos_theta_e"] == 0.0)
+    cos_o = nodes["cos_theta_o"].astype(np.float64)
+    np.testing.assert_allclose(nodes["sin_theta_o"], np.sqrt(1 - cos_o**2), rtol=1e-6, atol=1e-7)
+
+    # Every node's sphere contains the vertices (from the float32 records) of all the lights
+    # below it: the leaf's, then its ancestors' by walking up (the spheres are not nested).
+    sel = np.arange(M) if M <= 300 else np.linspace(0, M - 1, 300).astype(np.int64)
+    verts = [np.array(vertices(lights, light_of_leaf[k])) for k in sel]
+    node = leaf[sel]
+    while True:
+        c = nodes["centre"][node].astype(np.float64)
+        r = nodes["radius"][node].astype(np.float64)
+        for j, v in enumerate(verts):
+            assert np.all(np.linalg.norm(v - c[j], axis=1) <= r[j]), f"light outside node {node[j]}"
+        up = par[node]
+        if not (up >= 0).any():
+            break
+        node = np.where(up >= 0, up, node)
 
     # Every node's cone contains the normals of all the lights below it (ancestors by walking
     # up from each leaf), to float32 rounding of w and cos_theta_o.
@@ -367,7 +376,7 @@ inline Scene tree_scene(global const Light *lights, int num_lights,
                         global const LightTreeNode *tree, global const ulong *trails)
 {
     Scene s;
-    s.tri_packets = 0;
+    s.tri_verts = 0;
     s.tri_material = 0;
     s.tri_light = 0;
     s.nodes = 0;
@@ -592,18 +601,18 @@ def test_importance_matches_reference(ctx_factory, scene):
     nodes = np.zeros(k, LIGHT_TREE_NODE_DTYPE)
     c = rng.uniform(-2, 2, (k, 3))
     h = rng.uniform(0, 1, (k, 3)) * (rng.random((k, 1)) < 0.9)
-    nodes["bmin"], nodes["bmax"] = c - h, c + h
+    nodes["centre"], nodes["radius"] = bounding_spheres(c - h, c + h)
     w = rng.normal(size=(k, 3))
     nodes["w"] = w / np.linalg.norm(w, axis=1, keepdims=True)
     nodes["cos_theta_o"] = np.where(rng.random(k) < 0.2, -1.0, np.cos(rng.uniform(0, math.pi, k)))
+    nodes["sin_theta_o"] = np.sqrt(1 - nodes["cos_theta_o"].astype(np.float64) ** 2)
     nodes["phi"] = 10 ** rng.uniform(-2, 3, k)
     nodes = np.concatenate([dev.tree.nodes, nodes])
     p, n = random_points(rng, 64, spread=3.0)
     got = dev.importance(p, n, nodes).astype(np.float64)
     ref = node_importance(nodes, p.astype(np.float32), n.astype(np.float32))
     scale = nodes["phi"].astype(np.float64) / np.maximum(
-        np.einsum("pki,pki->pk", *(2 * [p[:, None] - 0.5 * (nodes["bmin"] + nodes["bmax"])])),
-        0.5 * np.linalg.norm(nodes["bmax"] - nodes["bmin"], axis=1))
+        np.einsum("pki,pki->pk", *(2 * [p[:, None] - nodes["centre"]])), nodes["radius"])
     both = (got > 0) & (ref > 0)
     assert both.mean() > 0.2
     np.testing.assert_array_less(np.abs(got - ref)[both], (1e-4 * scale + 1e-5 * ref)[both])
