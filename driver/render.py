@@ -18,7 +18,7 @@ from . import estimators as est
 from .accumulate import Accumulator
 from .alias import build_alias_table
 from .buffers import camera_record, light_power, light_records, material_records
-from .bvh import BVH_NODE_DTYPE, build_bvh
+from .bvh import build_bvh
 from .device import get_context
 from .errors import ManylightsError
 from .kernels import build, render_program_spec
@@ -26,12 +26,17 @@ from .memory import check_pass_fits, check_scene_fits, device_memory_errors
 from .options import RenderOptions
 from .progress import Progress
 from .scene import Scene
+from .wide_bvh import build_wide_bvh
 
 LOCAL_SIZE = 64
 # Samples (pixels x spp, weighted by shadow rays per sample) one pass aims at: big enough to
 # keep the device busy, small enough for a responsive progress bar and Ctrl-C.
 SAMPLES_PER_PASS = 1 << 20
 
+
+# Buffers of the structures a program may read (placeholders where it does not), by name.
+STRUCTURE_BUFFERS = ("alias", "tree", "tree_trails", "emitter_packets", "emitter_nodes",
+                     "emitter_light")
 
 # Per work-item counters the kernel writes (cl/types.cl, struct Counters), in order.
 COUNTERS = ("shadow_rays", "dropped_zero_distance", "dropped_infinite_pdf")
@@ -57,6 +62,11 @@ def light_structures(scene: Scene, names) -> dict[str, np.ndarray]:
     out = {}
     if "alias" in names:
         out["alias"] = build_alias_table(light_power(scene.lights))
+    if "emitters" in names:
+        from .wide_bvh import build_emitter_bvh
+        wide, light = build_emitter_bvh(scene.triangles, scene.tri_light)
+        out["emitter_packets"], out["emitter_nodes"], out["emitter_light"] = (
+            wide.packets, wide.nodes, light)
     if "tree" in names:
         from .lighttree import build_light_tree
         tree = build_light_tree(scene.lights)
@@ -84,20 +94,26 @@ class DeviceScene:
         check_scene_fits(scene.num_triangles, len(scene.lights), (), self.ctx)
         t0 = time.perf_counter()
         self.bvh = build_bvh(scene.triangles)
+        self.wide_bvh = wide = build_wide_bvh(self.bvh, scene.triangles)
         self.bvh_seconds = time.perf_counter() - t0
-        order = self.bvh.order
+        slot = wide.slot_triangle
+        pad = slot < 0
         ctx = self.ctx
         self.buffers = {
-            "tri_verts": _upload(ctx, np.asarray(scene.triangles[order], np.float32).reshape(-1)),
-            "tri_material": _upload(ctx, np.asarray(scene.tri_material[order], np.int32)),
-            "tri_light": _upload(ctx, np.asarray(scene.tri_light[order], np.int32)),
-            "nodes": _upload(ctx, np.asarray(self.bvh.nodes, BVH_NODE_DTYPE)),
+            "tri_packets": _upload(ctx, wide.packets),
+            # Padding slots are never hit (zero area); material 0 and no light keep them valid.
+            "tri_material": _upload(ctx, np.where(pad, 0, np.asarray(scene.tri_material, np.int32)[
+                np.maximum(slot, 0)] if scene.num_triangles else 0).astype(np.int32)),
+            "tri_light": _upload(ctx, np.where(pad, -1, np.asarray(scene.tri_light, np.int32)[
+                np.maximum(slot, 0)] if scene.num_triangles else -1).astype(np.int32)),
+            "nodes": _upload(ctx, wide.nodes),
             "materials": _upload(ctx, material_records(scene)),
             "lights": _upload(ctx, light_records(scene.lights)),
             "camera": _upload(ctx, camera_record(scene.sensor)),
         }
         self._dummy = _upload(ctx, np.zeros(1, np.int32))
         self.structure_seconds = {}
+        self._built = set()
 
     def structure(self, name: str):
         """The buffer of light structure `name` ('alias', 'tree', 'tree_trails'), built on
@@ -107,7 +123,7 @@ class DeviceScene:
         return self.buffers[name]
 
     def ensure_structures(self, names) -> None:
-        missing = [n for n in names if n not in self.buffers]
+        missing = [n for n in names if n not in self.buffers and n not in self._built]
         if not missing:
             return
         check_scene_fits(self.scene.num_triangles, len(self.scene.lights),
@@ -117,6 +133,7 @@ class DeviceScene:
         for k, a in light_structures(self.scene, missing).items():
             self.buffers[k] = _upload(self.ctx, a)
         for n in missing:
+            self._built.add(n)
             self.structure_seconds[n] = time.perf_counter() - t0
 
 
@@ -139,8 +156,9 @@ class Renderer:
         self.bvh, self.bvh_seconds = ds.bvh, ds.bvh_seconds
         ds.ensure_structures(self.spec.structures)
         self.buffers = dict(ds.buffers)
-        for name in ("alias", "tree", "tree_trails"):
+        for name in STRUCTURE_BUFFERS:
             self.buffers[name] = ds.structure(name)
+        self.num_emitter_triangles = int((np.asarray(scene.tri_light) >= 0).sum())
         self.width = scene.sensor.width
         self.height = scene.sensor.height
         self.num_pixels = self.width * self.height
@@ -214,9 +232,11 @@ class Renderer:
         for item0 in range(0, n, self.max_items):
             items = min(self.max_items, n - item0)
             self.kernel.set_args(
-                b["tri_verts"], b["tri_material"], b["tri_light"], b["nodes"], b["materials"],
+                b["tri_packets"], b["tri_material"], b["tri_light"], b["nodes"], b["materials"],
                 b["lights"], b["alias"], b["tree"], b["tree_trails"], b["cdf_scratch"],
+                b["emitter_packets"], b["emitter_nodes"], b["emitter_light"],
                 np.int32(self.scene.num_triangles), np.int32(len(self.scene.lights)),
+                np.int32(self.num_emitter_triangles),
                 b["camera"], pix_buf, np.uint32(item0), np.uint32(items), np.uint32(n),
                 np.uint32(seed), np.uint32(sample0), np.uint32(count), out_buf, counters_buf)
             global_size = ((items + LOCAL_SIZE - 1) // LOCAL_SIZE) * LOCAL_SIZE
