@@ -257,16 +257,20 @@ def reference(render_one, label: str, version: str, scene_path: Path, seconds_pe
     image), in renders of at most `chunk` spp with seeds of their own, as two halves A and
     B: the reference is (A + B) / 2 and its
     per-pixel variance (A - B)^2 / 4, whose mean relative value is its expected relMSE.
-    Cached in `cache` under a key of the scene text, renderer, version and spp."""
+    Cached in `cache` under a key of the scene text, renderer and its version."""
     spp = max(2, int(budget_s / seconds_per_spp))
     spp = 1 << int(round(math.log2(spp)))   # a power of two: cache hits across runs
-    key = hashlib.blake2b((scene_path.read_text() + label + version + str(spp)).encode(),
+    key = hashlib.blake2b((scene_path.read_text() + label + version).encode(),
                           digest_size=8).hexdigest()
+    # A cached reference of at least half the wanted spp is reused (the budget is in
+    # seconds, and the spp it buys varies with the machine's load).
+    cached = sorted((int(p.name.split("-")[-2]), p)
+                    for p in cache.glob(f"reference-{scene_path.stem}-{label}-*-{key}.npz"))
+    if cached and cached[-1][0] >= spp // 2:
+        z = np.load(cached[-1][1])
+        return {"mean": z["mean"], "variance": z["variance"], "spp": cached[-1][0],
+                "renderer": label, "seconds": float(z["seconds"]), "cached": True}
     path = cache / f"reference-{scene_path.stem}-{label}-{spp}-{key}.npz"
-    if path.exists():
-        z = np.load(path)
-        return {"mean": z["mean"], "variance": z["variance"], "spp": spp, "renderer": label,
-                "seconds": float(z["seconds"]), "cached": True}
     halves, seconds = [], 0.0
     for half in range(2):
         acc, done = None, 0
@@ -389,7 +393,7 @@ def measure_scene(name: str, path: Path, st: dict, python: str, out: Path, log) 
             ref_label = max(peers_eff, key=peers_eff.get)
             rc = by_label[ref_label]
             ref_fn = lambda n, s, rc=rc: rc.render_image(n, s, tmp)  # noqa: E731
-            ref_version = json.dumps(rc.info, sort_keys=True, default=str)
+            ref_version = f"{rc.info.get('renderer')} {rc.config}"
         else:
             ref_label, ref_fn, ref_version = f"ours-{best}", ours_one, _sources_digest()
         per_spp = tp["median_s"][ref_label] / spp

@@ -185,3 +185,7 @@ def test_luxcore_camera_spans_the_shorter_side(size):
     forward = cam["target"] - cam["origin"]
     np.testing.assert_allclose(forward, rec["forward"], atol=1e-6)
     np.testing.assert_allclose(cam["up"], rec["up"], atol=1e-6)
+    x0, x1, y0, y1 = cam["screenwindow"]
+    assert (x1 - x0) / (y1 - y0) == pytest.approx(w / h)
+    assert min(x1 - x0, y1 - y0) == pytest.approx(2.0)
+    assert (y0 + y1) / 2 == pytest.approx(-(y1 - y0) / h)   # moved one pixel row

@@ -81,9 +81,17 @@ def luxcore_camera(sensor) -> dict:
     cam = blender_camera(sensor)
     tan_x, tan_y = half_angle_tangents(sensor.fov, sensor.fov_axis, sensor.width, sensor.height)
     origin = cam.matrix_world[:3, 3]
+    # LuxCore's screen window spans [-1, 1] on the shorter side and the aspect ratio on the
+    # other; with the default window its image comes out one pixel row off against ours
+    # (measured on cornell-36: shifted back a row it matches ours to the noise), so the
+    # window is moved a row.
+    short = min(tan_x, tan_y)
+    wx, wy = tan_x / short, tan_y / short
+    row = 2.0 * wy / sensor.height
     return {"origin": origin, "target": origin - cam.matrix_world[:3, 2],
             "up": cam.matrix_world[:3, 1],
-            "fov": math.degrees(2.0 * math.atan(min(tan_x, tan_y)))}
+            "fov": math.degrees(2.0 * math.atan(short)),
+            "screenwindow": (-wx, wx, -wy - row, wy - row)}
 
 
 def camera_ray(cam: BlenderCamera, px: float, py: float) -> np.ndarray:

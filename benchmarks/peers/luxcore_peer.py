@@ -87,7 +87,8 @@ def _load(req):
         f'scene.camera.lookat.orig = {_vec(cam["origin"])}\n'
         f'scene.camera.lookat.target = {_vec(cam["target"])}\n'
         f'scene.camera.up = {_vec(cam["up"])}\n'
-        f'scene.camera.fieldofview = {cam["fov"]:.9g}\n')
+        f'scene.camera.fieldofview = {cam["fov"]:.9g}\n'
+        f'scene.camera.screenwindow = {_vec(cam["screenwindow"])}\n')
     k = float(req["radiance_per_gain"])
     for i, (m, light) in enumerate(slots.slots):
         refl = scene.materials[m].reflectance
