@@ -239,7 +239,7 @@ class PoclTracer:
         self.k_closest = cl.Kernel(self.program, "trace_closest")
         self.k_occluded = cl.Kernel(self.program, "trace_occluded")
         self.compile_seconds = time.perf_counter() - t0
-        self.order = self.ds.bvh.order
+        self.slot_triangle = self.ds.wide_bvh.slot_triangle
         self.num_triangles = scene.num_triangles
 
     def upload(self, rays: np.ndarray):
@@ -251,7 +251,7 @@ class PoclTracer:
         cl = self.cl
         buf, n = batch
         b = self.ds.buffers
-        kernel.set_args(b["tri_verts"], b["tri_material"], b["tri_light"], b["nodes"],
+        kernel.set_args(b["tri_packets"], b["tri_material"], b["tri_light"], b["nodes"],
                         np.int32(self.num_triangles), buf, np.uint32(n),
                         *[o for o, _ in outs])
         size = (n + LOCAL_SIZE - 1) // LOCAL_SIZE * LOCAL_SIZE
@@ -270,7 +270,7 @@ class PoclTracer:
         bt = cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY, t.nbytes)
         bi = cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY, tri.nbytes)
         seconds = self._launch(self.k_closest, batch, (bt, t), (bi, tri))
-        tri_in = np.where(tri >= 0, self.order[np.maximum(tri, 0)], -1)
+        tri_in = np.where(tri >= 0, self.slot_triangle[np.maximum(tri, 0)], -1)
         return t, tri_in, seconds
 
     def occluded(self, batch):

@@ -13,12 +13,12 @@ typedef struct {
 } RayRecord;
 
 /* The Scene as bvh.cl sees it; only the geometry is set: these kernels shade nothing. */
-inline Scene geometry_scene(global const float *tri_verts, global const int *tri_material,
-                            global const int *tri_light, global const BVHNode *nodes,
+inline Scene geometry_scene(global const TrianglePacket *tri_packets, global const int *tri_material,
+                            global const int *tri_light, global const WideBVHNode *nodes,
                             int num_triangles)
 {
     Scene s;
-    s.tri_verts = tri_verts;
+    s.tri_packets = tri_packets;
     s.tri_material = tri_material;
     s.tri_light = tri_light;
     s.nodes = nodes;
@@ -28,6 +28,10 @@ inline Scene geometry_scene(global const float *tri_verts, global const int *tri
     s.tree = 0;
     s.tree_trails = 0;
     s.cdf = 0;
+    s.emitter_packets = 0;
+    s.emitter_nodes = 0;
+    s.emitter_light = 0;
+    s.num_emitter_triangles = 0;
     s.num_triangles = num_triangles;
     s.num_lights = 0;
     return s;
@@ -43,31 +47,31 @@ inline Ray load_ray(global const RayRecord *rays, uint i)
     return r;
 }
 
-/* Closest hit: t_out[i] its distance (INFINITY on a miss), tri_out[i] the triangle's index in
- * BVH order (NO_HIT on a miss). */
-kernel void trace_closest(global const float *tri_verts, global const int *tri_material,
-                          global const int *tri_light, global const BVHNode *nodes,
+/* Closest hit: t_out[i] its distance (INFINITY on a miss), tri_out[i] the triangle's packet
+ * slot (NO_HIT on a miss). */
+kernel void trace_closest(global const TrianglePacket *tri_packets, global const int *tri_material,
+                          global const int *tri_light, global const WideBVHNode *nodes,
                           int num_triangles, global const RayRecord *rays, uint num_rays,
                           global float *t_out, global int *tri_out)
 {
     uint i = get_global_id(0);
     if (i >= num_rays)
         return;
-    Scene s = geometry_scene(tri_verts, tri_material, tri_light, nodes, num_triangles);
+    Scene s = geometry_scene(tri_packets, tri_material, tri_light, nodes, num_triangles);
     Hit h = intersect_closest(&s, load_ray(rays, i));
     t_out[i] = h.tri == NO_HIT ? INFINITY : h.t;
     tri_out[i] = h.tri;
 }
 
 /* Any hit: occluded_out[i] is 1 when something lies on ray i between tmin and tmax. */
-kernel void trace_occluded(global const float *tri_verts, global const int *tri_material,
-                           global const int *tri_light, global const BVHNode *nodes,
+kernel void trace_occluded(global const TrianglePacket *tri_packets, global const int *tri_material,
+                           global const int *tri_light, global const WideBVHNode *nodes,
                            int num_triangles, global const RayRecord *rays, uint num_rays,
                            global uchar *occluded_out)
 {
     uint i = get_global_id(0);
     if (i >= num_rays)
         return;
-    Scene s = geometry_scene(tri_verts, tri_material, tri_light, nodes, num_triangles);
+    Scene s = geometry_scene(tri_packets, tri_material, tri_light, nodes, num_triangles);
     occluded_out[i] = occluded(&s, load_ray(rays, i)) ? 1 : 0;
 }
