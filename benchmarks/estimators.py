@@ -1,16 +1,29 @@
 """Each estimator's cost and noise as the number of lights grows.
 
-    python benchmarks/estimators.py [--lights 10,100,1000,10000,100000] [--spp 16] [-o DIR]
+    python benchmarks/estimators.py [--lights 10,100,1000,10000,100000] [--spp 16]
+                                    [--sizes fixed,constant-area] [--estimators a,b,...]
+                                    [--repeats 3] [--reference-spp 512] [-o DIR]
 
 For each N, a generated scene (manylights generate: N square lights over four decades of
-power above a floor with boxes) is rendered by every estimator at equal samples; time per
-sample is kernel seconds / samples, relMSE is against a long reference (ris with tree
-candidates, another seed; its own relMSE, estimated from its variance channel, is printed).
-Emitters are hidden from the camera so that the error measured is the light-selection
-noise, not the pixel-footprint noise of visible emitters, which is the same for every
-estimator. relMSE at equal time assumes relMSE proportional to 1/time (unbiased Monte Carlo):
-relMSE_at_T = relMSE * t / T, with T the time `uniform` took; time to reach a relMSE target
-is t * relMSE / target. Writes estimators.json and estimators.md.
+power above a floor with boxes) is rendered by every estimator at equal samples. Two
+variants of the scene (--sizes):
+- `fixed`: every light has side 0.05 whatever N, so the total light area grows with N; the
+  lights are geometry too (two triangles each in the BVH), and at 10^5 lights they cover the
+  region above the floor several times over: every estimator's rays get dearer with N;
+- `constant-area`: the same total light area (and, in both variants, the same total power)
+  at every N, that of the fixed variant at N = 1,000 (side 0.05 sqrt(1000 / N): the
+  generator's total_light_area), so that the density of geometry does not grow with N and
+  what grows is the cost of choosing a light. At N = 1,000 the two variants are one scene.
+Time per sample is kernel seconds / samples, the median of --repeats renders; relMSE is
+against a long reference (ris with tree candidates, another seed; its own relMSE, estimated
+from its variance channel, is printed; --reference-spp 0 measures time only). Emitters are
+hidden from the camera so that the error measured is the light-selection noise, not the
+pixel-footprint noise of visible emitters, which is the same for every estimator. relMSE at
+equal time assumes relMSE proportional to 1/time (unbiased Monte Carlo): relMSE_at_T =
+relMSE * t / T, with T the time `uniform` took; time to reach a relMSE target is
+t * relMSE / target. The checks print tree's time per sample at the largest N over its
+time at the smallest beside uniform's, in each variant: uniform's ratio is what the
+geometry costs. Writes estimators.json and estimators.md.
 """
 
 from __future__ import annotations
@@ -46,12 +59,30 @@ LINEAR_MAX = 10_000
 TARGET = 0.01
 
 
-def scene_for(n: int, width: int, height: int):
-    spec = ManyLightsSpec(lights=n, decades=4.0, light_size=0.05, seed=1, width=width,
-                          height=height, spp=16)
-    scene = parse_scene_string(many_lights_xml(spec), path=f"<generated {n} lights>")
+# Scene variants: the side of each light.
+SIZES = {
+    "fixed": "light side 0.05 at every N (total light area grows with N)",
+    "constant-area": "total light area 2.5 at every N (side 0.05 sqrt(1000/N))",
+}
+FIXED_SIDE = 0.05
+CONSTANT_AREA = 1000 * FIXED_SIDE ** 2
+
+
+def scene_for(n: int, width: int, height: int, size: str = "fixed"):
+    spec = ManyLightsSpec(lights=n, decades=4.0, light_size=FIXED_SIDE, seed=1, width=width,
+                          height=height, spp=16,
+                          total_light_area=CONSTANT_AREA if size == "constant-area" else None)
+    scene = parse_scene_string(many_lights_xml(spec), path=f"<generated {n} lights, {size}>")
     scene.hide_emitters = True
     return scene
+
+
+def _table(title, lights, names, cell):
+    lines = ["", title, "", "| estimator | " + " | ".join(f"N={n}" for n in lights) + " |",
+             "|---|" + "---|" * len(lights)]
+    for name in names:
+        lines.append(f"| {name} | " + " | ".join(cell(n, name) for n in lights) + " |")
+    return lines
 
 
 def main(argv=None) -> int:
@@ -61,76 +92,111 @@ def main(argv=None) -> int:
     ap.add_argument("--reference-spp", type=int, default=512)
     ap.add_argument("--width", type=int, default=96)
     ap.add_argument("--height", type=int, default=72)
+    ap.add_argument("--sizes", default="fixed,constant-area")
+    ap.add_argument("--estimators", default=",".join(ESTIMATORS))
+    ap.add_argument("--repeats", type=int, default=3, help="renders timed per estimator (median)")
     ap.add_argument("-o", "--output", default="out/bench-estimators")
     args = ap.parse_args(argv)
     out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
+    names = args.estimators.split(",")
+    sizes = args.sizes.split(",")
+    for x in names + sizes:
+        if x not in ESTIMATORS and x not in SIZES:
+            ap.error(f"unknown estimator or size {x!r}")
+    quality = args.reference_spp > 0
     rows = []
-    for n in [int(x) for x in args.lights.split(",")]:
-        t0 = time.perf_counter()
-        scene = scene_for(n, args.width, args.height)
-        ds = DeviceScene(scene)
-        ref = render(scene, spp=args.reference_spp, seed=999,
-                     renderer=Renderer(scene, ESTIMATORS["ris-tree"], device_scene=ds))
-        ref_err = float(np.mean(ref.variance / (ref.mean**2 + 1e-2)))
-        print(f"N={n}: scene and reference in {time.perf_counter() - t0:.1f} s, "
-              f"reference relMSE ~{ref_err:.2e}", flush=True)
-        for name, opts in ESTIMATORS.items():
-            if name.startswith("contribution") and n > LINEAR_MAX:
-                continue
-            r = Renderer(scene, opts, device_scene=ds)
-            render(scene, spp=1, seed=5, renderer=r)  # warm-up
-            res = render(scene, spp=args.spp, seed=7, renderer=r)
-            m = res.metadata
-            samples = m["spp"] * scene.sensor.width * scene.sensor.height
-            e = relmse(res.mean, ref.mean)
-            rows.append({"lights": n, "estimator": name, "spp": m["spp"],
-                         "kernel_seconds": m["kernel_seconds"], "wall_seconds": m["wall_seconds"],
-                         "ns_per_sample": 1e9 * m["kernel_seconds"] / samples,
-                         "relmse": e, "reference_relmse": ref_err,
-                         "time_to_target": m["kernel_seconds"] * e / TARGET,
-                         "nonfinite": m["nonfinite_samples"]})
-            print(f"  {name:16s} {rows[-1]['ns_per_sample']:10.0f} ns/sample  relMSE {e:.3e}  "
-                  f"time to {TARGET}: {rows[-1]['time_to_target']:.2f} s", flush=True)
-        t_uniform = next(r["kernel_seconds"] for r in rows if r["lights"] == n and r["estimator"] == "uniform")
-        for r in rows:
-            if r["lights"] == n:
-                r["relmse_at_uniform_time"] = r["relmse"] * r["kernel_seconds"] / t_uniform
+    for size in sizes:
+        for n in [int(x) for x in args.lights.split(",")]:
+            t0 = time.perf_counter()
+            scene = scene_for(n, args.width, args.height, size)
+            ds = DeviceScene(scene)
+            ref, ref_err = None, float("nan")
+            if quality:
+                ref = render(scene, spp=args.reference_spp, seed=999,
+                             renderer=Renderer(scene, ESTIMATORS["ris-tree"], device_scene=ds))
+                ref_err = float(np.mean(ref.variance / (ref.mean**2 + 1e-2)))
+            print(f"{size}, N={n}: scene and reference in {time.perf_counter() - t0:.1f} s, "
+                  f"reference relMSE ~{ref_err:.2e}", flush=True)
+            renderers = {}
+            for name in names:
+                if name.startswith("contribution") and n > LINEAR_MAX:
+                    continue
+                renderers[name] = Renderer(scene, ESTIMATORS[name], device_scene=ds)
+                render(scene, spp=1, seed=5, renderer=renderers[name])  # build and warm up
+            # Estimators turn about, so that a change in the machine's load falls on all alike.
+            results = {name: [] for name in renderers}
+            for _ in range(max(1, args.repeats)):
+                for name, r in renderers.items():
+                    results[name].append(render(scene, spp=args.spp, seed=7, renderer=r))
+            for name, res_list in results.items():
+                res = res_list[0]
+                m = res.metadata
+                samples = m["spp"] * scene.sensor.width * scene.sensor.height
+                kernel = float(np.median([x.metadata["kernel_seconds"] for x in res_list]))
+                e = relmse(res.mean, ref.mean) if quality else float("nan")
+                rows.append({"size": size, "lights": n, "estimator": name, "spp": m["spp"],
+                             "light_side": ManyLightsSpec(
+                                 lights=n, light_size=FIXED_SIDE,
+                                 total_light_area=CONSTANT_AREA if size == "constant-area"
+                                 else None).side,
+                             "kernel_seconds": kernel, "wall_seconds": m["wall_seconds"],
+                             "kernel_seconds_all": [x.metadata["kernel_seconds"] for x in res_list],
+                             "ns_per_sample": 1e9 * kernel / samples,
+                             "relmse": e, "reference_relmse": ref_err,
+                             "time_to_target": kernel * e / TARGET,
+                             "nonfinite": m["nonfinite_samples"]})
+                print(f"  {name:16s} {rows[-1]['ns_per_sample']:10.0f} ns/sample  relMSE {e:.3e}  "
+                      f"time to {TARGET}: {rows[-1]['time_to_target']:.2f} s", flush=True)
+            t_uniform = next((r["kernel_seconds"] for r in rows if r["lights"] == n
+                              and r["size"] == size and r["estimator"] == "uniform"), None)
+            for r in rows:
+                if r["lights"] == n and r["size"] == size and t_uniform:
+                    r["relmse_at_uniform_time"] = r["relmse"] * r["kernel_seconds"] / t_uniform
 
-    by = {(r["lights"], r["estimator"]): r for r in rows}
-    lights = sorted({r["lights"] for r in rows})
-    lines = [f"Machine: {platform.node()} ({os.cpu_count()} cores); film {args.width}x{args.height}, "
-             f"{args.spp} spp, emitters hidden; reference ris-tree {args.reference_spp} spp.", "",
-             "Time per sample (ns, kernel):", "",
-             "| estimator | " + " | ".join(f"N={n}" for n in lights) + " |",
-             "|---|" + "---|" * len(lights)]
-    for name in ESTIMATORS:
-        lines.append(f"| {name} | " + " | ".join(
-            f"{by[(n, name)]['ns_per_sample']:.0f}" if (n, name) in by else "—" for n in lights) + " |")
-    lines += ["", f"relMSE at equal samples ({args.spp} spp) / at uniform's time:", "",
-              "| estimator | " + " | ".join(f"N={n}" for n in lights) + " |",
-              "|---|" + "---|" * len(lights)]
-    for name in ESTIMATORS:
-        lines.append(f"| {name} | " + " | ".join(
-            f"{by[(n, name)]['relmse']:.3g} / {by[(n, name)]['relmse_at_uniform_time']:.3g}"
-            if (n, name) in by else "—" for n in lights) + " |")
-    lines += ["", f"Time to relMSE {TARGET} (s, kernel, extrapolated as 1/time):", "",
-              "| estimator | " + " | ".join(f"N={n}" for n in lights) + " |",
-              "|---|" + "---|" * len(lights)]
-    for name in ESTIMATORS:
-        lines.append(f"| {name} | " + " | ".join(
-            f"{by[(n, name)]['time_to_target']:.3g}" if (n, name) in by else "—" for n in lights) + " |")
+    lines = [f"Machine: {platform.node()} ({os.cpu_count()} cores, load average "
+             f"{' '.join(f'{x:.1f}' for x in os.getloadavg())} at the end); film "
+             f"{args.width}x{args.height}, {args.spp} spp, emitters hidden; time per sample the "
+             f"median of {args.repeats} renders, estimators turn about"
+             + (f"; reference ris-tree {args.reference_spp} spp." if quality else "; no reference.")]
     checks = []
-    if (10, "tree") in by and (100000, "tree") in by:
-        ratio = by[(100000, "tree")]["ns_per_sample"] / by[(10, "tree")]["ns_per_sample"]
-        checks.append(f"tree time per sample, 10^5 vs 10 lights: {ratio:.2f}x (target <= 2x)")
-    if (1000, "uniform") in by:
-        best = min(("tree", "ris-power", "ris-tree"), key=lambda k: by[(1000, k)]["time_to_target"])
-        b = by[(1000, best)]["time_to_target"]
-        checks.append(f"1,000 lights, best of tree/ris ({best}) reaches relMSE {TARGET} "
-                      f"{by[(1000, 'uniform')]['time_to_target'] / b:.1f}x sooner than uniform "
-                      f"(target >= 10x) and {by[(1000, 'power')]['time_to_target'] / b:.1f}x sooner "
-                      f"than power (target >= 3x)")
+    for size in sizes:
+        by = {(r["lights"], r["estimator"]): r for r in rows if r["size"] == size}
+        lights = sorted({n for n, _ in by})
+        lines += ["", f"### {size}: {SIZES[size]}"]
+        lines += _table("Time per sample (ns, kernel):", lights, names, lambda n, k: (
+            f"{by[(n, k)]['ns_per_sample']:.0f}" if (n, k) in by else "—"))
+        if quality:
+            lines += _table(f"relMSE at equal samples ({args.spp} spp) / at uniform's time:",
+                            lights, names, lambda n, k: (
+                                f"{by[(n, k)]['relmse']:.3g} / "
+                                f"{by[(n, k)].get('relmse_at_uniform_time', float('nan')):.3g}"
+                                if (n, k) in by else "—"))
+            lines += _table(f"Time to relMSE {TARGET} (s, kernel, extrapolated as 1/time):",
+                            lights, names, lambda n, k: (
+                                f"{by[(n, k)]['time_to_target']:.3g}" if (n, k) in by else "—"))
+        lo, hi = (lights[0], lights[-1]) if lights else (None, None)
+        if lo != hi and (lo, "tree") in by and (hi, "tree") in by:
+            ratio = by[(hi, "tree")]["ns_per_sample"] / by[(lo, "tree")]["ns_per_sample"]
+            text = (f"{size}: tree time per sample, N={hi} vs N={lo}: {ratio:.2f}x"
+                    + (" (target <= 2x at 10^5 vs 10)" if (lo, hi) == (10, 100000) else ""))
+            if (lo, "uniform") in by and (hi, "uniform") in by:
+                u = by[(hi, "uniform")]["ns_per_sample"] / by[(lo, "uniform")]["ns_per_sample"]
+                text += (f"; uniform {u:.2f}x (the rays alone); tree's extra over uniform "
+                         f"{by[(lo, 'tree')]['ns_per_sample'] - by[(lo, 'uniform')]['ns_per_sample']:.0f}"
+                         f" -> {by[(hi, 'tree')]['ns_per_sample'] - by[(hi, 'uniform')]['ns_per_sample']:.0f}"
+                         " ns")
+            checks.append(text)
+        if quality and all((1000, k) in by for k in ("uniform", "power", "tree", "ris-power",
+                                                      "ris-tree")):
+            best = min(("tree", "ris-power", "ris-tree"),
+                       key=lambda k: by[(1000, k)]["time_to_target"])
+            b = by[(1000, best)]["time_to_target"]
+            checks.append(f"{size}: 1,000 lights, best of tree/ris ({best}) reaches relMSE "
+                          f"{TARGET} {by[(1000, 'uniform')]['time_to_target'] / b:.1f}x sooner than "
+                          f"uniform (target >= 10x) and "
+                          f"{by[(1000, 'power')]['time_to_target'] / b:.1f}x sooner than power "
+                          f"(target >= 3x)")
     lines += [""] + [f"- {c}" for c in checks]
     (out / "estimators.md").write_text("\n".join(lines) + "\n")
     (out / "estimators.json").write_text(json.dumps(rows, indent=2) + "\n")

@@ -3,9 +3,13 @@ points, against the number of lights, without the ray tracing a render adds (in 
 lights are geometry too, so every estimator's time per sample grows with N through the BVH).
 
     python benchmarks/sampler_cost.py [--lights 10,100,...,1000000] [--samples 2^20]
+                                      [--points 16]
 
 Prints ns per choice (median of 3) and each sampler's cost relative to its cost at the
-smallest N.
+smallest N. With few shading points (the default 16, 65,536 choices each) the tree's nodes
+near each point's paths stay in the caches; many points (--points 4096, 256 choices each)
+spread the descents over the tree as a render's shading points do, so that a tree larger
+than the caches is read from memory.
 """
 
 from __future__ import annotations
@@ -38,14 +42,16 @@ def main(argv=None) -> int:
     ap.add_argument("--lights", default="10,100,1000,10000,100000,1000000")
     ap.add_argument("--samples", type=int, default=1 << 20)
     ap.add_argument("--samplers", default="uniform,power,tree")
+    ap.add_argument("--points", type=int, default=16, help="shading points on the floor")
     args = ap.parse_args(argv)
     ctx, _, info = get_context()
     rng = np.random.default_rng(0)
-    pts = np.column_stack([rng.uniform(-3, 3, 16), np.zeros(16), rng.uniform(-3, 3, 16),
-                           np.zeros(16), np.ones(16), np.zeros(16), np.full((16, 3), 0.7)])
-    per_point = args.samples // 16 // 256 * 256
+    P = args.points
+    pts = np.column_stack([rng.uniform(-3, 3, P), np.zeros(P), rng.uniform(-3, 3, P),
+                           np.zeros(P), np.ones(P), np.zeros(P), np.full((P, 3), 0.7)])
+    per_point = max(256, args.samples // P // 256 * 256)
     base = {}
-    print(f"{info}; {16 * per_point} choices at 16 floor points")
+    print(f"{info}; {P * per_point} choices at {P} floor points")
     print(f"{'N':>8} " + " ".join(f"{s:>16}" for s in args.samplers.split(",")))
     for n in [int(x) for x in args.lights.split(",")]:
         scene = Scene(path=None, sensor=Sensor(np.eye(4), 40.0, "x", 4, 4, 1),
@@ -59,7 +65,7 @@ def main(argv=None) -> int:
                 t = time.perf_counter()
                 h.sample(pts, per_point)
                 times.append(time.perf_counter() - t)
-            ns = 1e9 * statistics.median(times) / (16 * per_point)
+            ns = 1e9 * statistics.median(times) / (P * per_point)
             base.setdefault(name, ns)
             cells.append(f"{ns:8.1f} ({ns / base[name]:4.2f}x)")
         print(f"{n:>8} " + " ".join(f"{c:>16}" for c in cells), flush=True)

@@ -27,14 +27,28 @@ class ManyLightsSpec:
     height: int = 96
     spp: int = 16
     extent: float = 4.0           # lights and floor span [-extent, extent] in x and z
+    # When set, the lights' side is sqrt(total_light_area / lights) instead of light_size: the
+    # same total area (and, as always, the same total power) whatever N, so that the density
+    # of light geometry in the scene does not grow with N (scaling benchmarks).
+    total_light_area: float | None = None
+
+    @property
+    def side(self) -> float:
+        """The side of each square light."""
+        if self.total_light_area is None:
+            return self.light_size
+        return math.sqrt(self.total_light_area / self.lights)
 
     def validate(self) -> "ManyLightsSpec":
         if not 1 <= self.lights <= 1_000_000:
             raise ManylightsError(f"lights must be in 1..10^6 (got {self.lights})")
         if not (0 <= self.decades <= 30 and math.isfinite(self.decades)):
             raise ManylightsError(f"decades must be in 0..30 (got {self.decades})")
-        if not (0 < self.light_size < self.extent):
-            raise ManylightsError(f"light size must be in (0, {self.extent}) (got {self.light_size})")
+        if self.total_light_area is not None and not (
+                math.isfinite(self.total_light_area) and self.total_light_area > 0):
+            raise ManylightsError(f"total light area must be positive (got {self.total_light_area})")
+        if not (0 < self.side < self.extent):
+            raise ManylightsError(f"light size must be in (0, {self.extent}) (got {self.side})")
         if not 0 <= self.occluded <= 1:
             raise ManylightsError(f"occluded share must be in 0..1 (got {self.occluded})")
         return self
@@ -66,15 +80,15 @@ def many_lights_xml(spec: ManyLightsSpec) -> str:
     # Radiance log-uniform over the decades, a warm-to-cool tint per light; normalised so the
     # total power (sum of pi A L) is about 60 whatever N and the size: a floor irradiance of ~1.
     scale = 10.0 ** rng.uniform(0, spec.decades, n)
-    scale *= 20.0 / (scale.sum() * spec.light_size ** 2)
+    scale *= 20.0 / (scale.sum() * spec.side ** 2)
     tint = rng.uniform(0.6, 1.0, (n, 3))
     radiance = scale[:, None] * tint
     occluded = rng.random(n) < spec.occluded
-    half = spec.light_size / 2
+    half = spec.side / 2
 
     out = ['<scene version="3.0.0">',
            f'  <!-- manylights generate: {n} lights, {spec.decades:g} decades of power, '
-           f'size {spec.light_size:g}, {occluded.sum()} enclosed (seed {spec.seed}) -->',
+           f'size {spec.side:g}, {occluded.sum()} enclosed (seed {spec.seed}) -->',
            '  <default name="hide_emitters" value="false"/>',
            '  <integrator type="direct"><boolean name="hide_emitters" value="$hide_emitters"/></integrator>',
            '  <sensor type="perspective">',

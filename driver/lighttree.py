@@ -73,7 +73,8 @@ NOT_IN_TREE = np.uint64(0xFFFF_FFFF_FFFF_FFFF)
 BUCKETS = 12
 THETA_E = 0.5 * math.pi                 # every light here emits over pi/2 beyond its cone
 _SEG_CHUNK = 1 << 13                    # nodes binned together at most
-_LIGHT_CHUNK = 1 << 19                  # lights binned together (soft limit)
+_LIGHT_CHUNK = 1 << 17                  # lights binned together (soft limit; ~400 B each)
+_NODE_CHUNK = 1 << 16                   # nodes (or lights) converted together
 _F32_MIN = float(np.finfo(np.float32).tiny)
 _F32_MAX = float(np.finfo(np.float32).max)
 _FLT_EPS = float(np.finfo(np.float32).eps)
@@ -253,6 +254,17 @@ def bounding_spheres(bmin, bmax):
     return centre, _round_up_f32(r)
 
 
+def _outward_f32(lo, hi):
+    """float64 box corners (3, n) rounded outward to float32, in chunks (memory)."""
+    out_lo = np.empty(lo.shape, np.float32)
+    out_hi = np.empty(hi.shape, np.float32)
+    for i in range(0, lo.shape[1], _NODE_CHUNK):
+        j = i + _NODE_CHUNK
+        out_lo[:, i:j] = _round_down_f32(lo[:, i:j])
+        out_hi[:, i:j] = _round_up_f32(hi[:, i:j])
+    return out_lo, out_hi
+
+
 def _dummy_tree(trails):
     nodes = np.zeros(1, LIGHT_TREE_NODE_DTYPE)
     nodes["w"] = (0.0, 0.0, 1.0)
@@ -281,8 +293,12 @@ def build_light_tree(lights: Lights, buckets: int = BUCKETS) -> LightTree:
         return _dummy_tree(trails)
     if M >= 2 ** 30:
         raise ValueError(f"too many lights for int32 node indices: {M}")
-    lo, hi, w, theta = light_bounds(lights, idx)
     phi = phi_all[idx]
+    del phi_all
+    lo, hi, w, theta = light_bounds(lights, idx)
+    # The leaves' boxes in float32, rounded outward: the splits are chosen on these and the
+    # nodes' boxes are their unions (the float64 corners are not kept: memory).
+    lo, hi = _outward_f32(lo, hi)
 
     # --- top down: topology --------------------------------------------------------------------
     a_dat = np.empty((12, M), np.float32)
@@ -290,7 +306,7 @@ def build_light_tree(lights: Lights, buckets: int = BUCKETS) -> LightTree:
     a_dat[_PHI] = np.clip(phi, _F32_MIN, _F32_MAX)
     a_dat[_POS] = np.arange(M, dtype=np.int32).view(np.float32)   # bits, moved untouched
     num_nodes_max = 2 * M - 1
-    child = np.zeros(num_nodes_max, np.int64)
+    child = np.zeros(num_nodes_max, np.int32)
     is_leaf = np.zeros(num_nodes_max, bool)
     interior_levels = []                          # node indices of the interior nodes per level
     num_nodes, level, depth = 1, 0, 0
@@ -384,35 +400,53 @@ def build_light_tree(lights: Lights, buckets: int = BUCKETS) -> LightTree:
     # Boxes in float32 rounded outward at the leaves; a union of those is exact, and equal to
     # rounding the float64 union outward (rounding is monotone). The device gets each box's
     # bounding sphere.
+    # (Each per-light array is freed once moved to the leaves: memory.)
     bmin = np.empty((num_nodes, 3), np.float32)
+    bmin[lf] = lo[:, pos].T
+    del lo
     bmax = np.empty((num_nodes, 3), np.float32)
-    bmin[lf] = _round_down_f32(lo[:, pos]).T
-    bmax[lf] = _round_up_f32(hi[:, pos]).T
+    bmax[lf] = hi[:, pos].T
+    del hi
     nw = np.empty((3, num_nodes))
+    nw[:, lf] = w[:, pos]
+    del w
     nth = np.empty(num_nodes)
+    nth[lf] = theta[pos]
+    del theta
     nphi = np.empty(num_nodes)
-    nw[:, lf], nth[lf], nphi[lf] = w[:, pos], theta[pos], phi[pos]
-    del lo, hi, w, theta, phi
-    for nd in reversed(interior_levels):
-        a = child[nd]
-        b = a + 1
-        bmin[nd] = np.minimum(bmin[a], bmin[b])
-        bmax[nd] = np.maximum(bmax[a], bmax[b])
-        nphi[nd] = nphi[a] + nphi[b]
-        nw[:, nd], nth[nd] = cone_union(nw[:, a], nth[a], nw[:, b], nth[b])
+    nphi[lf] = phi[pos]
+    del phi
+    for level_nodes in reversed(interior_levels):
+        for i in range(0, level_nodes.size, _NODE_CHUNK):   # chunks: cone_union's temporaries
+            nd = level_nodes[i:i + _NODE_CHUNK]
+            a = child[nd]
+            b = a + 1
+            bmin[nd] = np.minimum(bmin[a], bmin[b])
+            bmax[nd] = np.maximum(bmax[a], bmax[b])
+            nphi[nd] = nphi[a] + nphi[b]
+            nw[:, nd], nth[nd] = cone_union(nw[:, a], nth[a], nw[:, b], nth[b])
     child[lf] = idx[pos]                          # leaves name their light
+    del idx, pos, lf
 
+    # The device's records; each temporary is freed as soon as its field is written, and the
+    # conversions go in chunks (the peak of a 10^6-light build is here: benchmarks/light_memory).
     nodes = np.zeros(num_nodes, LIGHT_TREE_NODE_DTYPE)
-    nodes["centre"], nodes["radius"] = bounding_spheres(bmin, bmax)
-    del bmin, bmax
-    nodes["phi"] = np.clip(nphi, _F32_MIN, _F32_MAX).astype(np.float32)
-    nodes["w"] = nw.T.astype(np.float32)
-    del nw
-    cos_o = np.clip(_round_down_f32(np.cos(nth)), -1.0, 1.0)
-    nodes["cos_theta_o"] = cos_o
-    nodes["sin_theta_o"] = _sin_of_cos(cos_o)
     nodes["child"] = child
     nodes["is_leaf"] = is_leaf
+    del child, is_leaf
+    nodes["phi"] = np.clip(nphi, _F32_MIN, _F32_MAX)
+    w_out, centre, radius = nodes["w"], nodes["centre"], nodes["radius"]   # views
+    cos_o, sin_o = nodes["cos_theta_o"], nodes["sin_theta_o"]
+    for i in range(0, num_nodes, _NODE_CHUNK):
+        j = min(num_nodes, i + _NODE_CHUNK)
+        w_out[i:j] = nw[:, i:j].T
+        cos_o[i:j] = np.clip(_round_down_f32(np.cos(nth[i:j])), -1.0, 1.0)
+        sin_o[i:j] = _sin_of_cos(cos_o[i:j])
+    del nw, nth
+    for i in range(0, num_nodes, _NODE_CHUNK):
+        j = min(num_nodes, i + _NODE_CHUNK)
+        centre[i:j], radius[i:j] = bounding_spheres(bmin[i:j], bmax[i:j])
+    del bmin, bmax
     return LightTree(nodes, trails, depth, nphi)
 
 
@@ -557,10 +591,11 @@ def _best_splits(dat, count, B):
 
 TREE_SIN_SLACK = 1.0e-4      # as in tree.cl
 TREE_COS_THETA_E = 0.0       # as in tree.cl: cos(THETA_E)
+TREE_IMPORTANCE_MAX = 2.0 ** 126   # as in tree.cl: half FLT_MAX (a sum of two stays finite)
 
 
 def node_importance(nodes: np.ndarray, p, n) -> np.ndarray:
-    """float64 reference of tree_importance2 in cl/estimators/tree.cl: the importance of each
+    """float64 reference of tree_importance4 in cl/estimators/tree.cl: the importance of each
     node (LIGHT_TREE_NODE_DTYPE, (K,)) at each shading point p (P, 3) with normal n (P, 3), as
     (P, K); the same formulas, slack and clamps, without float32 rounding."""
     p = np.asarray(p, np.float64).reshape(-1, 1, 3)
@@ -592,5 +627,5 @@ def node_importance(nodes: np.ndarray, p, n) -> np.ndarray:
     sin_i = np.linalg.norm(np.cross(n, v), axis=-1) * inv_d
     cos_ip, _ = sub(sin_i, cos_i, sin_b, cos_b)
     imp = nodes["phi"].astype(np.float64) * cos_p / d2c * cos_ip
-    imp = np.clip(imp, _F32_MIN, _F32_MAX)
+    imp = np.clip(imp, _F32_MIN, TREE_IMPORTANCE_MAX)
     return np.where((cos_p > TREE_COS_THETA_E) & (cos_ip > 0), imp, 0.0)

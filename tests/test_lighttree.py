@@ -376,7 +376,7 @@ inline Scene tree_scene(global const Light *lights, int num_lights,
                         global const LightTreeNode *tree, global const ulong *trails)
 {
     Scene s;
-    s.tri_verts = 0;
+    s.tri_packets = 0;
     s.tri_material = 0;
     s.tri_light = 0;
     s.nodes = 0;
@@ -435,7 +435,7 @@ kernel void tree_importance(global const LightTreeNode *tree, int num_nodes,
 {
     int k = get_global_id(0), i = get_global_id(1);
     ShadingPoint sp = tree_point(points, k);
-    out[k * num_nodes + i] = light_bounds_importance(&tree[i], sp.p, sp.n);
+    out[k * num_nodes + i] = light_bounds_importance(tree, i, sp.p, sp.n);
 }
 """
 DEFINES = ("ESTIMATOR_TREE", "ESTIMATOR_SELECTS_ONE", "HAVE_LIGHT_PARALLELOGRAM",
@@ -494,18 +494,29 @@ class TreeDevice:
 
 
 def dead_ends(tree, imp):
-    """(P,) bool: some interior node the descent reaches by importance (from a root of
-    positive importance, through children of positive importance) has two children of
-    importance 0 (the bounds are not monotone). pbrt gives up there; tree.cl goes on by the
-    children's powers, so that the pmf still sums to 1. imp: (P, K) node importances."""
+    """(P,) bool: some choice the descent reaches by positive weights (from a root of positive
+    importance) finds both weights 0 (the bounds are not monotone). pbrt gives up there;
+    tree.cl goes on by the children's powers, so that the pmf still sums to 1. The weights are
+    tree.cl's: a choice at even depth weighs each child by the sum of its children's
+    importances (its own if it is a leaf), one at odd depth by the child's importance.
+    imp: (P, K) node importances."""
     nodes = tree.nodes
+    leaf = nodes["is_leaf"] == 1
+    kids = nodes["child"].astype(np.int64)
     reach = np.zeros(imp.shape, bool)
-    reach[:, 0] = (nodes["is_leaf"][0] == 0) & (imp[:, 0] > 0)
+    reach[:, 0] = (not leaf[0]) & (imp[:, 0] > 0)
+    depth = np.zeros(tree.num_nodes, np.int64)
     out = np.zeros(imp.shape[0], bool)
-    for i in np.flatnonzero(nodes["is_leaf"] == 0):   # parents before children
-        c = nodes["child"][i]
-        live = imp[:, c] > 0
-        live2 = imp[:, c + 1] > 0
+    for i in np.flatnonzero(~leaf):                   # parents before children
+        c = kids[i]
+        depth[c] = depth[c + 1] = depth[i] + 1
+        w = []
+        for x in (c, c + 1):
+            if depth[i] % 2 == 0 and not leaf[x]:
+                w.append(imp[:, kids[x]] + imp[:, kids[x] + 1])
+            else:
+                w.append(imp[:, x])
+        live, live2 = w[0] > 0, w[1] > 0
         out |= reach[:, i] & ~live & ~live2
         reach[:, c] = reach[:, i] & live
         reach[:, c + 1] = reach[:, i] & live2
