@@ -44,19 +44,12 @@ Hit closest_hit(global const WideBVHNode *nodes, global const TrianglePacket *pa
     int stack[WIDE_STACK_SIZE];
     float stack_t[WIDE_STACK_SIZE];
     int sp = 0;
-    stack[sp] = 0;
-    stack_t[sp++] = ray.tmin;
-    while (sp > 0) {
-        --sp;
-        /* Skip what the closest hit found since the push already rules out. */
-        if (stack_t[sp] > hit.t)
-            continue;
-        int ref = stack[sp];
+    int ref = 0;
+    for (;;) {
         if (ref >= 0) {
             global const WideBVHNode *nd = &nodes[ref];
             float4 enter = intersect_boxes(nd, ray.o, inv_d, ray.tmin, hit.t);
             int4 child = vload4(0, nd->child);
-            /* Push the children hit, farthest first, so the nearest is visited next. */
             int n = 0;
             int c[4];
             float t[4];
@@ -64,18 +57,33 @@ Hit closest_hit(global const WideBVHNode *nodes, global const TrianglePacket *pa
             if (enter.s1 != INFINITY) { c[n] = child.s1; t[n++] = enter.s1; }
             if (enter.s2 != INFINITY) { c[n] = child.s2; t[n++] = enter.s2; }
             if (enter.s3 != INFINITY) { c[n] = child.s3; t[n++] = enter.s3; }
-            for (int i = 0; i < n; ++i) {
-                /* Insertion into the stack top, kept in decreasing distance. */
-                int j = sp + i;
-                while (j > sp && stack_t[j - 1] < t[i]) {
-                    stack[j] = stack[j - 1];
-                    stack_t[j] = stack_t[j - 1];
-                    --j;
-                }
-                stack[j] = c[i];
-                stack_t[j] = t[i];
+            if (n == 1) {          /* one child hit: on to it, nothing pushed */
+                ref = c[0];
+                continue;
             }
-            sp += n;
+            if (n > 1) {
+                /* Visit the nearest next; push the others farthest first (insertion into
+                 * the stack top, kept in decreasing distance). */
+                int near = 0;
+                for (int i = 1; i < n; ++i)
+                    near = t[i] < t[near] ? i : near;
+                int base = sp;
+                for (int i = 0; i < n; ++i) {
+                    if (i == near)
+                        continue;
+                    int j = sp;
+                    while (j > base && stack_t[j - 1] < t[i]) {
+                        stack[j] = stack[j - 1];
+                        stack_t[j] = stack_t[j - 1];
+                        --j;
+                    }
+                    stack[j] = c[i];
+                    stack_t[j] = t[i];
+                    ++sp;
+                }
+                ref = c[near];
+                continue;
+            }
         } else {
             int p0 = leaf_first_packet(ref), np = leaf_packets(ref);
             for (int p = p0; p < p0 + np; ++p) {
@@ -92,8 +100,14 @@ Hit closest_hit(global const WideBVHNode *nodes, global const TrianglePacket *pa
                 }
             }
         }
+        /* Pop, skipping what the closest hit found since the push already rules out. */
+        do {
+            if (sp == 0)
+                return hit;
+            --sp;
+        } while (stack_t[sp] > hit.t);
+        ref = stack[sp];
     }
-    return hit;
 }
 
 Hit intersect_closest(const Scene *s, Ray ray)

@@ -87,6 +87,15 @@ OVERLOAD float3 ml_normalize(float3 v)
     return w * (1.0f / ml_sqrt(ml_dot(w, w)));
 }
 
+/* The high 64 bits of a 64 x 64-bit product, from four 32 x 32-bit ones. */
+OVERLOAD ulong ml_mul_hi(ulong a, ulong b)
+{
+    ulong a_lo = a & 0xffffffffu, a_hi = a >> 32, b_lo = b & 0xffffffffu, b_hi = b >> 32;
+    ulong p0 = a_lo * b_lo, p1 = a_lo * b_hi, p2 = a_hi * b_lo, p3 = a_hi * b_hi;
+    ulong mid = (p0 >> 32) + (p1 & 0xffffffffu) + (p2 & 0xffffffffu);
+    return p3 + (p1 >> 32) + (p2 >> 32) + (mid >> 32);
+}
+
 OVERLOAD float4 ml_select(float4 a, float4 b, int4 c) { return c < 0 ? b : a; }
 OVERLOAD int4 ml_select(int4 a, int4 b, int4 c) { return c < 0 ? b : a; }
 OVERLOAD float ml_select(float a, float b, int c) { return c ? b : a; }
@@ -121,3 +130,5 @@ OVERLOAD int ml_any(int4 c) { return (c.x | c.y | c.z | c.w) < 0; }
 #define copysign ml_copysign
 #undef normalize
 #define normalize ml_normalize
+#undef mul_hi
+#define mul_hi ml_mul_hi

@@ -179,6 +179,10 @@ class Renderer:
         t0 = time.perf_counter()
         self.program = build(self.ctx, self.spec)
         self.kernel = cl.Kernel(self.program, "render_pass")
+        # Devices with doubles keep a full-frame render's sums themselves (cl/render.cl).
+        kernels = {k.function_name for k in self.program.all_kernels()}
+        self.sums_kernel = (cl.Kernel(self.program, "render_pass_sums")
+                            if "render_pass_sums" in kernels else None)
         self.compile_seconds = time.perf_counter() - t0
 
     @property
@@ -212,36 +216,48 @@ class Renderer:
         self._pixel_buffers[key] = buf  # most recent last
         return buf, pixels.shape[0]
 
+    def _scene_args(self, pix_buf, item0, items, n, seed, sample0, count):
+        b = self.buffers
+        return (b["tri_packets"], b["tri_material"], b["tri_light"], b["nodes"], b["materials"],
+                b["lights"], b["alias"], b["tree"], b["tree_trails"], b["cdf_scratch"],
+                b["emitter_packets"], b["emitter_nodes"], b["emitter_light"],
+                np.int32(self.scene.num_triangles), np.int32(len(self.scene.lights)),
+                np.int32(self.num_emitter_triangles),
+                b["camera"], pix_buf, np.uint32(item0), np.uint32(items), np.uint32(n),
+                np.uint32(seed), np.uint32(sample0), np.uint32(count))
+
+    def _check_pass(self, seed, sample0, count):
+        if count < 1:
+            raise ValueError("a pass needs at least one sample")
+        if not (0 <= sample0 and sample0 + count <= 2**32 and 0 <= seed < 2**32):
+            raise ManylightsError("seed and sample indices must fit in 32 bits")
+
+    def _launch(self, kernel, n, args):
+        """Enqueue kernel over n work-items, in chunks of max_items; its events."""
+        import pyopencl as cl
+        events = []
+        for item0 in range(0, n, self.max_items):
+            items = min(self.max_items, n - item0)
+            kernel.set_args(*args(item0, items))
+            global_size = ((items + LOCAL_SIZE - 1) // LOCAL_SIZE) * LOCAL_SIZE
+            events.append(cl.enqueue_nd_range_kernel(self.queue, kernel, (global_size,),
+                                                     (LOCAL_SIZE,)))
+        return events
+
     @device_memory_errors("rendering a pass")
     def run_pass(self, seed: int, sample0: int, count: int,
                  pixels: np.ndarray | None = None) -> PassResult:
         """Samples sample0 .. sample0 + count - 1 of each pixel in `pixels` (default: all)."""
         import pyopencl as cl
-        if count < 1:
-            raise ValueError("a pass needs at least one sample")
-        if not (0 <= sample0 and sample0 + count <= 2**32 and 0 <= seed < 2**32):
-            raise ManylightsError("seed and sample indices must fit in 32 bits")
+        self._check_pass(seed, sample0, count)
         pix_buf, n = self._pixels_buffer(pixels)
         check_pass_fits(count, n, self.ctx, per_pixel_bytes=4 * len(COUNTERS))
         out = np.empty((count, n, 3), np.float32)
         counters = np.empty((n, len(COUNTERS)), np.uint32)
         out_buf = cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY, out.nbytes)
         counters_buf = cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY, counters.nbytes)
-        b = self.buffers
-        events = []
-        for item0 in range(0, n, self.max_items):
-            items = min(self.max_items, n - item0)
-            self.kernel.set_args(
-                b["tri_packets"], b["tri_material"], b["tri_light"], b["nodes"], b["materials"],
-                b["lights"], b["alias"], b["tree"], b["tree_trails"], b["cdf_scratch"],
-                b["emitter_packets"], b["emitter_nodes"], b["emitter_light"],
-                np.int32(self.scene.num_triangles), np.int32(len(self.scene.lights)),
-                np.int32(self.num_emitter_triangles),
-                b["camera"], pix_buf, np.uint32(item0), np.uint32(items), np.uint32(n),
-                np.uint32(seed), np.uint32(sample0), np.uint32(count), out_buf, counters_buf)
-            global_size = ((items + LOCAL_SIZE - 1) // LOCAL_SIZE) * LOCAL_SIZE
-            events.append(cl.enqueue_nd_range_kernel(self.queue, self.kernel, (global_size,),
-                                                     (LOCAL_SIZE,)))
+        events = self._launch(self.kernel, n, lambda item0, items: self._scene_args(
+            pix_buf, item0, items, n, seed, sample0, count) + (out_buf, counters_buf))
         cl.enqueue_copy(self.queue, out, out_buf, wait_for=events)
         cl.enqueue_copy(self.queue, counters, counters_buf, wait_for=events)
         self.queue.finish()
@@ -249,6 +265,61 @@ class Renderer:
         totals = counters.sum(axis=0, dtype=np.int64)
         return PassResult(out, int(totals[0]), kernel_seconds,
                           {name: int(v) for name, v in zip(COUNTERS[1:], totals[1:])})
+
+
+class DeviceSums:
+    """A full-frame render's float64 accumulators on the device (render_pass_sums adds to
+    them), uploaded from and read back into an Accumulator."""
+
+    def __init__(self, renderer: "Renderer", acc: Accumulator):
+        import pyopencl as cl
+        mf = cl.mem_flags
+        ctx = renderer.ctx
+        with device_memory_errors("allocating the accumulators"):
+            self.sum = cl.Buffer(ctx, mf.READ_WRITE | mf.COPY_HOST_PTR,
+                                 hostbuf=np.ascontiguousarray(acc.sum))
+            self.sum_sq = cl.Buffer(ctx, mf.READ_WRITE | mf.COPY_HOST_PTR,
+                                    hostbuf=np.ascontiguousarray(acc.sum_sq))
+            self.count = cl.Buffer(ctx, mf.READ_WRITE | mf.COPY_HOST_PTR,
+                                   hostbuf=acc.count.astype(np.uint64))
+            self.nonfinite = cl.Buffer(ctx, mf.READ_WRITE, 4 * acc.num_pixels)
+        self.acc = acc
+        self.queue = renderer.queue
+
+    def read_back(self) -> Accumulator:
+        import pyopencl as cl
+        count = np.empty(self.acc.num_pixels, np.uint64)
+        cl.enqueue_copy(self.queue, self.acc.sum, self.sum)
+        cl.enqueue_copy(self.queue, self.acc.sum_sq, self.sum_sq)
+        cl.enqueue_copy(self.queue, count, self.count)
+        self.queue.finish()
+        self.acc.count[:] = count
+        return self.acc
+
+
+@device_memory_errors("rendering a pass")
+def run_pass_sums(r: "Renderer", sums: DeviceSums, seed: int, sample0: int,
+                  count: int) -> PassResult:
+    """Samples sample0 .. sample0 + count - 1 of every pixel added to the device's sums; the
+    PassResult has no samples (an empty array), and the non-finite ones are counted into the
+    accumulator as Accumulator.add would."""
+    import pyopencl as cl
+    r._check_pass(seed, sample0, count)
+    pix_buf, n = r._pixels_buffer(None)
+    counters = np.empty((n, len(COUNTERS)), np.uint32)
+    nonfinite = np.empty(n, np.uint32)
+    counters_buf = cl.Buffer(r.ctx, cl.mem_flags.WRITE_ONLY, counters.nbytes)
+    events = r._launch(r.sums_kernel, n, lambda item0, items: r._scene_args(
+        pix_buf, item0, items, n, seed, sample0, count) + (
+        sums.sum, sums.sum_sq, sums.count, sums.nonfinite, counters_buf))
+    cl.enqueue_copy(r.queue, counters, counters_buf, wait_for=events)
+    cl.enqueue_copy(r.queue, nonfinite, sums.nonfinite, wait_for=events)
+    r.queue.finish()
+    sums.acc.nonfinite += int(nonfinite.sum(dtype=np.int64))
+    kernel_seconds = sum((ev.profile.end - ev.profile.start) * 1e-9 for ev in events)
+    totals = counters.sum(axis=0, dtype=np.int64)
+    return PassResult(np.zeros((0, n, 3), np.float32), int(totals[0]), kernel_seconds,
+                      {name: int(v) for name, v in zip(COUNTERS[1:], totals[1:])})
 
 
 @dataclass
@@ -270,13 +341,16 @@ def render(scene: Scene, options: RenderOptions | str = "uniform", spp: int | No
            pass_size: int | None = None, device: str | None = None,
            renderer: Renderer | None = None, progress: bool = False,
            should_stop=None, accumulator: Accumulator | None = None,
-           start_sample: int = 0) -> RenderResult:
+           start_sample: int = 0, device_sums: bool | None = None) -> RenderResult:
     """Render `spp` samples per pixel (default: the scene's) in passes.
 
     `should_stop()` is asked after every pass; when it says yes, the render ends there and
     its result is marked partial. Resuming: `accumulator` holds samples 0 .. start_sample - 1
     of every pixel (same scene, options and seed); the render adds start_sample .. spp - 1 to
-    it, so the result is bit for bit that of an uninterrupted render."""
+    it, so the result is bit for bit that of an uninterrupted render.
+
+    `device_sums`: keep the sums on the device (render_pass_sums) rather than copying every
+    sample to the host; the same image bit for bit. Default: where the device has doubles."""
     wall0 = time.perf_counter()
     spp = scene.sensor.spp if spp is None else int(spp)
     if spp < 1:
@@ -300,10 +374,18 @@ def render(scene: Scene, options: RenderOptions | str = "uniform", spp: int | No
     dropped = dict.fromkeys(COUNTERS[1:], 0)
     done = int(start_sample)
     partial = False
+    if device_sums is None:
+        device_sums = r.sums_kernel is not None
+    elif device_sums and r.sums_kernel is None:
+        raise ManylightsError(f"{r.device_info} has no double precision for device sums")
+    sums = DeviceSums(r, acc) if device_sums else None
     while done < spp:
         count = min(k, spp - done)
-        res = r.run_pass(seed, done, count)
-        acc.add(res.samples)
+        if sums is not None:
+            res = run_pass_sums(r, sums, seed, done, count)
+        else:
+            res = r.run_pass(seed, done, count)
+            acc.add(res.samples)
         kernel_seconds += res.kernel_seconds
         shadow_rays += res.shadow_rays
         for name, v in res.dropped.items():
@@ -314,6 +396,8 @@ def render(scene: Scene, options: RenderOptions | str = "uniform", spp: int | No
         if done < spp and should_stop is not None and should_stop():
             partial = True
             break
+    if sums is not None:
+        sums.read_back()
     wall = time.perf_counter() - wall0
     bar.close()
     h, w = r.height, r.width

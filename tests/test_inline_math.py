@@ -21,6 +21,12 @@ kernel void trig(global const float *u, global float *out)
     out[2 * i + 1] = cs.y;
 }
 
+kernel void mulhi(global const ulong *a, global const ulong *b, global ulong *out)
+{
+    int i = get_global_id(0);
+    out[i] = mul_hi(a[i], b[i]);
+}
+
 kernel void vec(global const float *a, global const float *b, global float *out)
 {
     int i = get_global_id(0);
@@ -86,3 +92,22 @@ def test_vector_builtins_and_their_special_cases(ctx_factory):
     np.testing.assert_array_equal(out[:, 2], np.fmax(a64, b64))
     c = np.cross(a64[5:], b64[5:])
     np.testing.assert_allclose(out[5:, 3], c, rtol=1e-5, atol=1e-5)
+
+
+def test_mul_hi_64(ctx_factory):
+    ctx = ctx_factory()
+    queue = cl.CommandQueue(ctx)
+    prg = build_test_program(ctx, KERNEL, files=FILES)
+    rng = np.random.default_rng(7)
+    a = rng.integers(0, 2 ** 64, 4096, dtype=np.uint64, endpoint=False)
+    b = rng.integers(0, 2 ** 64, 4096, dtype=np.uint64, endpoint=False)
+    a[:4] = [2 ** 64 - 1, 2 ** 64 - 1, 0, 2 ** 63]
+    b[:4] = [2 ** 64 - 1, 1, 2 ** 64 - 1, 2]
+    mf = cl.mem_flags
+    ba, bb = (cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=x) for x in (a, b))
+    out = np.empty_like(a)
+    bo = cl.Buffer(ctx, mf.WRITE_ONLY, out.nbytes)
+    prg.mulhi(queue, (a.size,), None, ba, bb, bo)
+    cl.enqueue_copy(queue, out, bo)
+    ref = [(int(x) * int(y)) >> 64 for x, y in zip(a, b)]
+    assert [int(v) for v in out] == ref

@@ -32,6 +32,47 @@ def test_same_seed_same_image_bit_for_bit_whatever_the_pass_size():
     assert not np.array_equal(a.mean, d.mean)
 
 
+def test_device_sums_give_the_host_accumulation_bit_for_bit():
+    """render_pass_sums adds samples on the device in sample order, as the host does."""
+    scene = small(load_scene(CORNELL), 40, 30)
+    for options in ("uniform", "contribution-cdf"):
+        r = Renderer(scene, options)
+        if r.sums_kernel is None:   # a device without doubles renders through the host
+            continue
+        host = render(scene, spp=7, seed=2, pass_size=7, renderer=r, device_sums=False)
+        r.max_items = 64            # launches in chunks, as for contribution-cdf's scratch
+        dev = render(scene, spp=7, seed=2, pass_size=3, renderer=r, device_sums=True)
+        assert np.array_equal(host.mean, dev.mean) and np.array_equal(host.variance, dev.variance)
+        assert np.array_equal(host.samples, dev.samples)
+        assert host.metadata["shadow_rays"] == dev.metadata["shadow_rays"]
+        # Resumed from a device render's accumulators: still the same image.
+        part = render(scene, spp=4, seed=2, renderer=r, device_sums=True)
+        rest = render(scene, spp=7, seed=2, renderer=r, accumulator=part.accumulator,
+                      start_sample=4, device_sums=True)
+        assert np.array_equal(host.mean, rest.mean) and np.array_equal(host.samples, rest.samples)
+    assert Renderer(scene, "uniform").sums_kernel is not None, "PoCL has doubles"
+
+
+def test_device_sums_leave_non_finite_samples_out_and_count_them():
+    import dataclasses
+
+    import pyopencl as cl
+
+    from manylights.kernels import build
+    scene = small(load_scene(CORNELL), 16, 12)
+    r = Renderer(scene, "uniform")
+    r.spec = dataclasses.replace(r.spec, defines=r.spec.defines + ("INJECT_NONFINITE_PIXEL=37",))
+    r.program = build(r.ctx, r.spec)
+    r.kernel = cl.Kernel(r.program, "render_pass")
+    r.sums_kernel = cl.Kernel(r.program, "render_pass_sums")
+    host = render(scene, spp=6, seed=1, pass_size=4, renderer=r, device_sums=False)
+    dev = render(scene, spp=6, seed=1, pass_size=4, renderer=r, device_sums=True)
+    for res in (host, dev):
+        assert res.metadata["nonfinite_samples"] == 3
+        assert res.samples.reshape(-1)[37] == 3 and np.isfinite(res.mean).all()
+    assert np.array_equal(host.mean, dev.mean) and np.array_equal(host.samples, dev.samples)
+
+
 def image_mean_z(a, b):
     """Z-score of the difference of two renders' whole-image means."""
     n = a.mean.shape[0] * a.mean.shape[1]
