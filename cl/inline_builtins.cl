@@ -44,18 +44,31 @@ OVERLOAD void ml_vstore3(float3 v, size_t i, global float *p)
 
 OVERLOAD float ml_fmin(float a, float b) { return (a < b || b != b) ? a : b; }
 OVERLOAD float ml_fmax(float a, float b) { return (a > b || b != b) ? a : b; }
-OVERLOAD float3 ml_fmin(float3 a, float3 b) { return (a < b | b != b) ? a : b; }
-OVERLOAD float3 ml_fmax(float3 a, float3 b) { return (a > b | b != b) ? a : b; }
-OVERLOAD float4 ml_fmin(float4 a, float4 b) { return (a < b | b != b) ? a : b; }
-OVERLOAD float4 ml_fmax(float4 a, float4 b) { return (a > b | b != b) ? a : b; }
-OVERLOAD float3 ml_fmin(float3 a, float b) { return ml_fmin(a, (float3)(b)); }
-OVERLOAD float3 ml_fmax(float3 a, float b) { return ml_fmax(a, (float3)(b)); }
-OVERLOAD float4 ml_fmin(float4 a, float b) { return ml_fmin(a, (float4)(b)); }
-OVERLOAD float4 ml_fmax(float4 a, float b) { return ml_fmax(a, (float4)(b)); }
-
 OVERLOAD float ml_fabs(float x) { return as_float(as_uint(x) & 0x7fffffffu); }
-OVERLOAD float3 ml_fabs(float3 x) { return as_float3(as_uint3(x) & (uint3)(0x7fffffffu)); }
-OVERLOAD float4 ml_fabs(float4 x) { return as_float4(as_uint4(x) & (uint4)(0x7fffffffu)); }
+/* IEEE square root, as the builtin (correctly rounded), without the call. */
+OVERLOAD float ml_sqrt(float x) { return __builtin_sqrtf(x); }
+
+/* The same for floatN and intN masks (N = 2, 3, 4), componentwise. */
+#define ML_VECTOR_BUILTINS(N)                                                                 \
+    OVERLOAD float##N ml_fmin(float##N a, float##N b) { return (a < b | b != b) ? a : b; }   \
+    OVERLOAD float##N ml_fmax(float##N a, float##N b) { return (a > b | b != b) ? a : b; }   \
+    OVERLOAD float##N ml_fmin(float##N a, float b) { return ml_fmin(a, (float##N)(b)); }     \
+    OVERLOAD float##N ml_fmax(float##N a, float b) { return ml_fmax(a, (float##N)(b)); }     \
+    OVERLOAD float##N ml_fabs(float##N x)                                                      \
+    {                                                                                          \
+        return as_float##N(as_uint##N(x) & (uint##N)(0x7fffffffu));                          \
+    }                                                                                          \
+    OVERLOAD float##N ml_select(float##N a, float##N b, int##N c) { return c < 0 ? b : a; }  \
+    OVERLOAD int##N ml_select(int##N a, int##N b, int##N c) { return c < 0 ? b : a; }
+ML_VECTOR_BUILTINS(2)
+ML_VECTOR_BUILTINS(3)
+ML_VECTOR_BUILTINS(4)
+OVERLOAD float2 ml_sqrt(float2 x) { return (float2)(ml_sqrt(x.x), ml_sqrt(x.y)); }
+OVERLOAD float3 ml_sqrt(float3 x) { return (float3)(ml_sqrt(x.x), ml_sqrt(x.y), ml_sqrt(x.z)); }
+OVERLOAD float4 ml_sqrt(float4 x)
+{
+    return (float4)(ml_sqrt(x.x), ml_sqrt(x.y), ml_sqrt(x.z), ml_sqrt(x.w));
+}
 
 OVERLOAD int ml_isfinite(float x) { return ml_fabs(x) < INFINITY; }
 
@@ -66,8 +79,6 @@ OVERLOAD float3 ml_cross(float3 a, float3 b)
     return (float3)(a.y * b.z - a.z * b.y, a.z * b.x - a.x * b.z, a.x * b.y - a.y * b.x);
 }
 
-/* IEEE square root, as the builtin (correctly rounded), without the call. */
-OVERLOAD float ml_sqrt(float x) { return __builtin_sqrtf(x); }
 OVERLOAD float ml_copysign(float x, float y)
 {
     return as_float((as_uint(x) & 0x7fffffffu) | (as_uint(y) & 0x80000000u));
@@ -96,8 +107,6 @@ OVERLOAD ulong ml_mul_hi(ulong a, ulong b)
     return p3 + (p1 >> 32) + (p2 >> 32) + (mid >> 32);
 }
 
-OVERLOAD float4 ml_select(float4 a, float4 b, int4 c) { return c < 0 ? b : a; }
-OVERLOAD int4 ml_select(int4 a, int4 b, int4 c) { return c < 0 ? b : a; }
 OVERLOAD float ml_select(float a, float b, int c) { return c ? b : a; }
 
 OVERLOAD int ml_any(int4 c) { return (c.x | c.y | c.z | c.w) < 0; }

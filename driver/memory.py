@@ -4,8 +4,11 @@ allocating, and the device's out-of-memory errors turned into one-line Manylight
 Byte counts per triangle and per light (measured with tracemalloc on 10^4 .. 10^5 random
 triangles / lights, numpy 2, rounded up):
 
-- device: triangle 36 B float32 vertices + 4 B material + 4 B light; BVH nodes 32 B, about
-  0.66 per triangle (max leaf size 4); lights 80 B (LIGHT_DTYPE); alias table 16 B a light;
+- device: triangles in packets of four (manylights.wide_bvh), about 1.33 slots a triangle
+  (leaves of up to four triangles are padded to whole packets), a slot 36 B of float32
+  vertices + 4 B material + 4 B light; wide BVH nodes 128 B, about 0.175 per triangle; the
+  direct integrator's emitter BVH, the same again for the (at most two) triangles of each
+  area light; lights 80 B (LIGHT_DTYPE); alias table 16 B a light;
   light tree 64 B x (2N - 1) nodes + 8 B trail a light.
 - host: the scene's float64 triangles (72 B) + material and light indices (8 B); the BVH
   build peaks at about 1000 B a triangle (its level-by-level arrays), the upload makes a
@@ -23,9 +26,12 @@ from .errors import ManylightsError, SceneError
 GiB = float(1 << 30)
 
 # Device bytes.
-DEVICE_TRIANGLE_BYTES = 36 + 4 + 4
-BVH_NODES_PER_TRIANGLE = 0.7
-BVH_NODE_BYTES = 32
+SLOTS_PER_TRIANGLE = 1.34
+DEVICE_SLOT_BYTES = 36 + 4 + 4
+DEVICE_TRIANGLE_BYTES = SLOTS_PER_TRIANGLE * DEVICE_SLOT_BYTES
+BVH_NODES_PER_TRIANGLE = 0.18
+BVH_NODE_BYTES = 128
+EMITTER_TRIANGLES_PER_LIGHT = 2
 LIGHT_BYTES = 80
 ALIAS_BYTES_PER_LIGHT = 16
 TREE_NODE_BYTES = 64
@@ -76,10 +82,14 @@ def estimate_scene_bytes(num_triangles: int, num_lights: int,
     t, n = int(num_triangles), int(num_lights)
     structures = set(structures or ())
     dev = {
-        "triangles": DEVICE_TRIANGLE_BYTES * t,
-        "bvh": int(BVH_NODES_PER_TRIANGLE * max(t, 1)) * BVH_NODE_BYTES,
+        "triangles": int(DEVICE_TRIANGLE_BYTES * t),
+        "bvh": int(BVH_NODES_PER_TRIANGLE * max(t, 1) + 1) * BVH_NODE_BYTES,
         "lights": LIGHT_BYTES * max(n, 1),
     }
+    if "emitters" in structures:
+        e = EMITTER_TRIANGLES_PER_LIGHT * n
+        dev["emitters"] = (int(DEVICE_TRIANGLE_BYTES * e)
+                           + int(BVH_NODES_PER_TRIANGLE * max(e, 1) + 1) * BVH_NODE_BYTES)
     host_build = HOST_BVH_BUILD_PEAK_PER_TRIANGLE * t + HOST_UPLOAD_COPY_PER_TRIANGLE * t
     if "alias" in structures:
         dev["alias"] = ALIAS_BYTES_PER_LIGHT * max(n, 1)
@@ -87,7 +97,7 @@ def estimate_scene_bytes(num_triangles: int, num_lights: int,
     if "tree" in structures:
         dev["tree"] = TREE_NODE_BYTES * max(2 * n - 1, 1) + TREE_TRAIL_BYTES * max(n, 1)
         host_build = max(host_build, HOST_TREE_BUILD_PEAK_PER_LIGHT * n)
-    largest = max(36 * t, dev["bvh"], dev["lights"], dev.get("alias", 0),
+    largest = max(int(36 * SLOTS_PER_TRIANGLE * t), dev["bvh"], dev["lights"], dev.get("alias", 0),
                   TREE_NODE_BYTES * max(2 * n - 1, 1) if "tree" in structures else 0)
     host = HOST_TRIANGLE_BYTES * t + HOST_LIGHT_BYTES * n + host_build
     return {"device": sum(dev.values()), "device_largest": largest, "host": host,

@@ -127,7 +127,8 @@ class DeviceScene:
         if not missing:
             return
         check_scene_fits(self.scene.num_triangles, len(self.scene.lights),
-                         [n for n in ("alias", "tree") if n in missing or n in self.buffers],
+                         [n for n in ("alias", "tree", "emitters")
+                          if n in missing or n in self.buffers or n in self._built],
                          self.ctx)
         t0 = time.perf_counter()
         for k, a in light_structures(self.scene, missing).items():
