@@ -9,7 +9,7 @@ triangles / lights, numpy 2, rounded up):
   vertices + 4 B material + 4 B light; wide BVH nodes 128 B, about 0.175 per triangle; the
   direct integrator's emitter BVH, the same again for the (at most two) triangles of each
   area light; lights 80 B (LIGHT_DTYPE); alias table 16 B a light;
-  light tree 64 B x (2N - 1) nodes + 8 B trail a light.
+  light tree 48 B x (2N - 1) nodes + 8 B trail a light.
 - host: the scene's float64 triangles (72 B) + material and light indices (8 B); the BVH
   build peaks at about 1000 B a triangle (its level-by-level arrays), the upload makes a
   float64 and a float32 reordered copy (108 B); the lights are 100 B each on the host, the
@@ -34,14 +34,14 @@ BVH_NODE_BYTES = 128
 EMITTER_TRIANGLES_PER_LIGHT = 2
 LIGHT_BYTES = 80
 ALIAS_BYTES_PER_LIGHT = 16
-TREE_NODE_BYTES = 64
+TREE_NODE_BYTES = 48
 TREE_TRAIL_BYTES = 8
 # Host bytes.
 HOST_TRIANGLE_BYTES = 72 + 8           # scene.triangles float64 + tri_material + tri_light
 HOST_BVH_BUILD_PEAK_PER_TRIANGLE = 1000
 HOST_UPLOAD_COPY_PER_TRIANGLE = 72 + 36
 HOST_LIGHT_BYTES = 4 + 4 * 24          # type + p, e1, e2, emission (float64)
-HOST_TREE_BUILD_PEAK_PER_LIGHT = 780
+HOST_TREE_BUILD_PEAK_PER_LIGHT = 300   # benchmarks/light_memory.py: 261 B at 10^6
 HOST_ALIAS_BUILD_PEAK_PER_LIGHT = 120
 # Loading meshes (tracemalloc peaks of meshes.load_*, per declared element / file byte).
 PLY_BYTES_PER_VERTEX = 48              # the x, y, z columns and their float64 stack

@@ -57,7 +57,9 @@ def cornell():
 
 @pytest.fixture(scope="module")
 def many():
-    return _setup("many-1000.xml", 48, 36, 8)
+    # 32 spp: every estimator is compared with this one reference, so its own fluctuation
+    # moves all their whole-image z-scores together (at 8 spp it put them all at +1.5..+3).
+    return _setup("many-1000.xml", 48, 36, 32)
 
 
 def _render(setup, options, spp, seed):
