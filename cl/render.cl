@@ -79,8 +79,9 @@ kernel void render_pass(RENDER_PASS_PARAMS, global float *out, global uint *coun
 #ifdef cl_khr_fp64
 #pragma OPENCL EXTENSION cl_khr_fp64 : enable
 
-/* sum and sum_sq: (num_pixels, 3) doubles, count the samples added to each, nonfinite the
- * samples of this pass left out because a channel is not finite (as manylights.accumulate). */
+/* sum and sum_sq: (num_pixels, 3) doubles, count the samples added to each, by pixel index
+ * (the list may be in any order); nonfinite, by item, the samples of this pass left out
+ * because a channel is not finite (as manylights.accumulate). */
 kernel void render_pass_sums(RENDER_PASS_PARAMS, global double *sum, global double *sum_sq,
                              global ulong *count, global uint *nonfinite,
                              global uint *counters_out)
@@ -94,9 +95,10 @@ kernel void render_pass_sums(RENDER_PASS_PARAMS, global double *sum, global doub
     RENDER_PASS_SCENE(s, gid);
     uint pixel = pixels[i];
     Counters counters = {0u, 0u, 0u};
-    double s0 = sum[3 * i], s1 = sum[3 * i + 1], s2 = sum[3 * i + 2];
-    double q0 = sum_sq[3 * i], q1 = sum_sq[3 * i + 1], q2 = sum_sq[3 * i + 2];
-    ulong n = count[i];
+    size_t j = pixel;
+    double s0 = sum[3 * j], s1 = sum[3 * j + 1], s2 = sum[3 * j + 2];
+    double q0 = sum_sq[3 * j], q1 = sum_sq[3 * j + 1], q2 = sum_sq[3 * j + 2];
+    ulong n = count[j];
     uint bad = 0u;
     for (uint k = 0u; k < num_samples; ++k) {
         float3 L = render_sample(&s, camera, seed, pixel, sample0 + k, &counters);
@@ -114,13 +116,13 @@ kernel void render_pass_sums(RENDER_PASS_PARAMS, global double *sum, global doub
         q2 = q2 + zz;
         ++n;
     }
-    sum[3 * i] = s0;
-    sum[3 * i + 1] = s1;
-    sum[3 * i + 2] = s2;
-    sum_sq[3 * i] = q0;
-    sum_sq[3 * i + 1] = q1;
-    sum_sq[3 * i + 2] = q2;
-    count[i] = n;
+    sum[3 * j] = s0;
+    sum[3 * j + 1] = s1;
+    sum[3 * j + 2] = s2;
+    sum_sq[3 * j] = q0;
+    sum_sq[3 * j + 1] = q1;
+    sum_sq[3 * j + 2] = q2;
+    count[j] = n;
     nonfinite[i] = bad;
     store_counters(counters_out, i, counters);
 }

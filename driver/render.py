@@ -300,13 +300,14 @@ class DeviceSums:
 
 @device_memory_errors("rendering a pass")
 def run_pass_sums(r: "Renderer", sums: DeviceSums, seed: int, sample0: int,
-                  count: int) -> PassResult:
-    """Samples sample0 .. sample0 + count - 1 of every pixel added to the device's sums; the
+                  count: int, pixels: np.ndarray | None = None) -> PassResult:
+    """Samples sample0 .. sample0 + count - 1 of each pixel in `pixels` (default: all, in
+    scanline order: Morton order measured no faster here) added to the device's sums; the
     PassResult has no samples (an empty array), and the non-finite ones are counted into the
     accumulator as Accumulator.add would."""
     import pyopencl as cl
     r._check_pass(seed, sample0, count)
-    pix_buf, n = r._pixels_buffer(None)
+    pix_buf, n = r._pixels_buffer(pixels)
     counters = np.empty((n, len(COUNTERS)), np.uint32)
     nonfinite = np.empty(n, np.uint32)
     counters_buf = cl.Buffer(r.ctx, cl.mem_flags.WRITE_ONLY, counters.nbytes)
