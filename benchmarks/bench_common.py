@@ -99,3 +99,13 @@ def section_markdown(result: dict) -> str:
     for u in result.get("unavailable", []):
         out.append(f"- not run: {u}")
     return "\n".join(out).rstrip() + "\n"
+
+
+def print_and_save(result: dict, json_path: str | None) -> int:
+    """A section script's ending: its markdown on stdout, its record in json_path if given."""
+    import json
+    from pathlib import Path
+    print(section_markdown(result))
+    if json_path:
+        Path(json_path).write_text(json.dumps(result, indent=2) + "\n")
+    return 0

@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_common import machine, median, section, section_markdown  # noqa: E402
+from bench_common import machine, median, section, print_and_save  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 CORNELL = ROOT / "scenes" / "cornell-36.xml"
@@ -210,10 +210,7 @@ def main(argv=None) -> int:
         print(json.dumps(_worker(json.loads(args.worker))))
         return 0
     res = run(args.quick)
-    print(section_markdown(res))
-    if args.json:
-        Path(args.json).write_text(json.dumps(res, indent=2) + "\n")
-    return 0
+    return print_and_save(res, args.json)
 
 
 if __name__ == "__main__":

@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_common import machine, section, section_markdown  # noqa: E402
+from bench_common import machine, section, print_and_save  # noqa: E402
 
 MiB = float(1 << 20)
 
@@ -278,10 +278,7 @@ def main(argv=None) -> int:
         print(json.dumps(_worker(args.worker, args.traced)))
         return 0
     res = run(args.quick)
-    print(section_markdown(res))
-    if args.json:
-        Path(args.json).write_text(json.dumps(res, indent=2) + "\n")
-    return 0
+    return print_and_save(res, args.json)
 
 
 if __name__ == "__main__":

@@ -24,7 +24,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_common import machine, median, section, section_markdown  # noqa: E402
+from bench_common import machine, median, section, print_and_save  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENE = ROOT / "scenes" / "cornell-36.xml"
@@ -130,10 +130,7 @@ def main(argv=None) -> int:
     ap.add_argument("--json")
     args = ap.parse_args(argv)
     res = run(args.quick, args.repeats)
-    print(section_markdown(res))
-    if args.json:
-        Path(args.json).write_text(json.dumps(res, indent=2) + "\n")
-    return 0
+    return print_and_save(res, args.json)
 
 
 if __name__ == "__main__":

@@ -15,8 +15,6 @@ import numpy as np
 
 from .errors import ManylightsError
 
-os.environ.setdefault("COLOUR_SCIENCE__FILTER_USAGE_WARNINGS", "True")
-
 EXR_CHANNELS = ("R", "G", "B", "variance.R", "variance.G", "variance.B", "samples")
 # Run-record fields stored as EXR attributes, prefixed "manylights:".
 EXR_FIELDS = ("scene", "estimator", "integrator", "spp", "spp_requested", "seed", "seconds",
@@ -99,13 +97,19 @@ def write_exr(path, result, channels: dict | None = None, metadata: dict | None 
     write_image(str(path), pixels, EXR_CHANNELS + tuple(extra), attributes, oiio.FLOAT)
 
 
+def srgb_encode(x: np.ndarray) -> np.ndarray:
+    """The sRGB transfer function (IEC 61966-2-1) of linear values in [0, 1], in float64.
+    Two lines here rather than colour-science's cctf_encoding, whose import alone took 0.5 s
+    of every command (tests/test_cli.py checks the two agree)."""
+    x = np.asarray(x, np.float64)
+    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1.0 / 2.4) - 0.055)
+
+
 def to_srgb8(rgb: np.ndarray, exposure: float = 0.0) -> np.ndarray:
     """Linear RGB -> 8-bit sRGB, scaled by 2^exposure; values past white are clipped (a
     display transform, not a change to the data)."""
-    import colour
     x = np.clip(np.asarray(rgb, np.float64) * (2.0 ** exposure), 0.0, 1.0)
-    enc = colour.cctf_encoding(x, function="sRGB")
-    return np.round(np.asarray(enc) * 255.0).astype(np.uint8)
+    return np.round(srgb_encode(x) * 255.0).astype(np.uint8)
 
 
 def write_png(path, rgb: np.ndarray, exposure: float = 0.0, metadata: dict | None = None) -> None:

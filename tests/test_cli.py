@@ -93,3 +93,14 @@ def test_missing_scene_file(tmp_path):
     r = run("render", tmp_path / "nope.xml", cwd=tmp_path)
     assert r.returncode == 2 and "nope.xml" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_srgb_curve_matches_colour_science():
+    """The PNG preview's sRGB transfer function is colour-science's, to float64 rounding."""
+    import colour
+
+    from manylights.output import srgb_encode, to_srgb8
+    x = np.concatenate([np.linspace(0, 1, 10001), [0.0031308, np.nextafter(0.0031308, 1)]])
+    np.testing.assert_allclose(srgb_encode(x), colour.cctf_encoding(x, function="sRGB"),
+                               rtol=1e-12, atol=1e-15)
+    assert to_srgb8(np.array([[0.0, 0.18, 1.0, 4.0]])).tolist() == [[0, 118, 255, 255]]
