@@ -86,7 +86,7 @@ def settings(quick: bool) -> dict:
         "horizon_s": 2.0 if quick else 10.0,
         # A curve stops before a render that would take longer than this (doubling).
         "max_render_s": 6.0 if quick else 30.0,
-        "reference_s": 10.0 if quick else 150.0,
+        "reference_s": 10.0 if quick else 120.0,
         "calibration_spp": 256 if quick else 1024,
     }
 
@@ -506,7 +506,10 @@ def run(quick: bool, out_dir: str | os.PathLike | None = None, python: str | Non
         for label, why in scenes[name].get("unavailable", {}).items():
             unavailable.append(f"{name}, {label}: {why}")
     rows = [r for s in scenes.values() for r in rows_for(s, st["horizon_s"])]
+    import manylights
     notes = [
+        f"manylights {manylights.__version__} from {Path(manylights.__file__).parent}, "
+        f"repository at {_git_head()}",
         f"machine: {m0['host']}, {m0['cpus']} cores; load average {m0['load_average']} at the start, "
         f"{machine()['load_average']} at the end; {time.perf_counter() - t0:.0f} s in all",
         "samples/s: wall time of one render call, median of "
@@ -550,6 +553,16 @@ def run(quick: bool, out_dir: str | os.PathLike | None = None, python: str | Non
     (out / "peers_render.json").write_text(json.dumps(_jsonable(result), indent=2) + "\n")
     (out / "peers_render.md").write_text(section_markdown(result))
     return result
+
+
+def _git_head() -> str:
+    import subprocess
+    try:
+        out = subprocess.run(["git", "-C", str(ROOT), "describe", "--always", "--dirty"],
+                             capture_output=True, text=True, timeout=10)
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.TimeoutExpired):
+        return "unknown"
 
 
 def _jsonable(v):

@@ -53,7 +53,11 @@ class PeerProcess:
     def stderr_tail(self, lines: int = 8) -> str:
         return " | ".join(list(self._stderr)[-lines:])
 
-    def call(self, request: dict, timeout: float = 600.0) -> dict:
+    # Seconds a request may take before the peer is taken for hung (and killed).
+    request_timeout = 600.0
+
+    def call(self, request: dict, timeout: float | None = None) -> dict:
+        timeout = self.request_timeout if timeout is None else timeout
         if self.proc.poll() is not None:
             raise PeerError(f"{self.name}: the process has exited ({self.proc.returncode})")
         try:
