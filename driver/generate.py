@@ -46,7 +46,8 @@ class ManyLightsSpec:
             raise ManylightsError(f"decades must be in 0..30 (got {self.decades})")
         if self.total_light_area is not None and not (
                 math.isfinite(self.total_light_area) and self.total_light_area > 0):
-            raise ManylightsError(f"total light area must be positive (got {self.total_light_area})")
+            raise ManylightsError(
+                f"total light area must be positive (got {self.total_light_area})")
         if not (0 < self.side < self.extent):
             raise ManylightsError(f"light size must be in (0, {self.extent}) (got {self.side})")
         if not 0 <= self.occluded <= 1:
