@@ -2,7 +2,7 @@
 
     python benchmarks/estimators.py [--lights 10,100,1000,10000,100000] [--spp 16]
                                     [--sizes fixed,constant-area] [--estimators a,b,...]
-                                    [--repeats 3] [--reference-spp 512] [-o DIR]
+                                    [--repeats 3] [--reference-spp 512] [--quick] [-o DIR]
 
 For each N, a generated scene (manylights generate: N square lights over four decades of
 power above a floor with boxes) is rendered by every estimator at equal samples. Two
@@ -95,8 +95,13 @@ def main(argv=None) -> int:
     ap.add_argument("--sizes", default="fixed,constant-area")
     ap.add_argument("--estimators", default=",".join(ESTIMATORS))
     ap.add_argument("--repeats", type=int, default=3, help="renders timed per estimator (median)")
+    ap.add_argument("--quick", action="store_true",
+                    help="a smoke run: 10 and 1,000 lights, 48x36, uniform, power and tree")
     ap.add_argument("-o", "--output", default="out/bench-estimators")
     args = ap.parse_args(argv)
+    if args.quick:
+        args.lights, args.width, args.height = "10,1000", 48, 36
+        args.estimators, args.repeats, args.reference_spp = "uniform,power,tree", 1, 64
     out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
     names = args.estimators.split(",")
