@@ -66,6 +66,14 @@ class ProgramSpec:
         return any(d == define or d.startswith(define + "=") for d in self.defines)
 
 
+# The direct integrator's BSDF rays use a BVH of the emitters alone (cl/integrators/direct.cl)
+# unless nearly every triangle emits: then it would be the scene's BVH over again, in time
+# and in memory (at 10^6 lights it cost 350 MB more at its peak). Measured, process CPU
+# time, turn about: cornell-36 (0.71 of its triangles emit) 0.209 s with it, 0.248 s
+# without; many-1000 (0.46) 0.119 s and 0.121 s; the same image either way.
+EMITTER_BVH_MAX_SHARE = 0.9
+
+
 def resolve_integrator(scene: Scene, options: RenderOptions) -> tuple[str, int]:
     integrator = options.integrator or scene.integrator
     if integrator == "direct":
@@ -105,7 +113,9 @@ def render_program_spec(scene: Scene, options: RenderOptions | str) -> ProgramSp
         notes.append(f"mis off: {e.name} has no tractable pmf to weight BSDF samples with")
     if options.mis and e.mis and has_area:
         defines.append("MIS")
-        if integrator == "direct":
+        emitting = int((scene.tri_light >= 0).sum())
+        if integrator == "direct" and emitting <= EMITTER_BVH_MAX_SHARE * scene.num_triangles:
+            defines.append("EMITTER_BVH")
             structures.append("emitters")
     if options.shadow_rays != 1:
         defines.append(f"SHADOW_RAYS={options.shadow_rays}")

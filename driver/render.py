@@ -57,14 +57,14 @@ PIXEL_BUFFERS_KEPT = 16
 CDF_SCRATCH_BYTES = 256 << 20
 
 
-def light_structures(scene: Scene, names) -> dict[str, np.ndarray]:
+def light_structures(scene: Scene, names, bvh=None) -> dict[str, np.ndarray]:
     """The host-built light structures the program reads (float64 builds, float32 records)."""
     out = {}
     if "alias" in names:
         out["alias"] = build_alias_table(light_power(scene.lights))
     if "emitters" in names:
         from .wide_bvh import build_emitter_bvh
-        wide, light = build_emitter_bvh(scene.triangles, scene.tri_light)
+        wide, light = build_emitter_bvh(scene.triangles, scene.tri_light, bvh)
         out["emitter_packets"], out["emitter_nodes"], out["emitter_light"] = (
             wide.packets, wide.nodes, light)
     if "tree" in names:
@@ -111,6 +111,8 @@ class DeviceScene:
             "lights": _upload(ctx, light_records(scene.lights)),
             "camera": _upload(ctx, camera_record(scene.sensor)),
         }
+        # The device has its copies; the host keeps the map from slots to triangles.
+        wide.packets = wide.nodes = None
         self._dummy = _upload(ctx, np.zeros(1, np.int32))
         self.structure_seconds = {}
         self._built = set()
@@ -131,7 +133,7 @@ class DeviceScene:
                           if n in missing or n in self.buffers or n in self._built],
                          self.ctx)
         t0 = time.perf_counter()
-        for k, a in light_structures(self.scene, missing).items():
+        for k, a in light_structures(self.scene, missing, self.bvh).items():
             self.buffers[k] = _upload(self.ctx, a)
         for n in missing:
             self._built.add(n)

@@ -58,8 +58,14 @@ def leaf_ref(first_packet, packets):
     return -1 - (np.asarray(first_packet, np.int64) * MAX_LEAF_PACKETS + (np.asarray(packets) - 1))
 
 
-def build_wide_bvh(bvh: BVH, triangles: np.ndarray) -> WideBVH:
-    """Collapse `bvh` (built over `triangles`, (T, 3, 3)) and pack its leaves' triangles."""
+PACKETS_PER_CHUNK = 1 << 16   # packets filled at a time (bounds the float32 temporaries)
+
+
+def build_wide_bvh(bvh: BVH, triangles: np.ndarray, index: np.ndarray | None = None) -> WideBVH:
+    """Collapse `bvh` and pack its leaves' triangles. `bvh` is built over `triangles`
+    (T, 3, 3), or over triangles[index] when `index` is given (an emitter BVH reads the
+    scene's vertices in place, without a copy of its own); slot_triangle indexes the set the
+    BVH was built over."""
     nodes2 = bvh.nodes
     first = nodes2['first'].astype(np.int64)
     count = nodes2['count'].astype(np.int64)
@@ -88,13 +94,15 @@ def build_wide_bvh(bvh: BVH, triangles: np.ndarray) -> WideBVH:
     slot_triangle = np.full(4 * num_packets, -1, np.int64)
     slot_triangle[4 * packet_first[leaf_of_tri] + within] = bvh.order[first[leaf_of_tri] + within]
 
-    tri32 = np.asarray(triangles, np.float32)
-    # Padding lanes: the packet's first vertex, three times (lane 0 is never padding).
-    fill = np.repeat(tri32[slot_triangle[0::4], 0], 4, axis=0)           # (slots, 3)
-    slots = np.where((slot_triangle >= 0)[:, None, None],
-                     tri32[np.maximum(slot_triangle, 0)], fill[:, None, :])
     packets = np.zeros(num_packets, TRIANGLE_PACKET_DTYPE)
-    packets['v'] = slots.reshape(num_packets, 4, 3, 3).transpose(0, 2, 3, 1)
+    for p0 in range(0, num_packets, PACKETS_PER_CHUNK):
+        st = slot_triangle[4 * p0:4 * min(num_packets, p0 + PACKETS_PER_CHUNK)]
+        src = st if index is None else np.where(st >= 0, np.asarray(index)[np.maximum(st, 0)], -1)
+        tri = np.asarray(triangles[np.maximum(src, 0)], np.float32)      # (slots, 3, 3)
+        # Padding lanes: the packet's first vertex, three times (lane 0 is never padding).
+        fill = np.repeat(tri[0::4, 0], 4, axis=0)
+        tri[src < 0] = fill[src < 0][:, None, :]
+        packets['v'][p0:p0 + tri.shape[0] // 4] = tri.reshape(-1, 4, 3, 3).transpose(0, 2, 3, 1)
 
     # Interior nodes: breadth first; each takes its children's children.
     def slots_of(ids):
@@ -143,17 +151,109 @@ def build_wide_bvh(bvh: BVH, triangles: np.ndarray) -> WideBVH:
     return WideBVH(wide, packets, slot_triangle.astype(np.int32), depth)
 
 
-def build_emitter_bvh(triangles: np.ndarray, tri_light: np.ndarray):
+def prune_bvh(bvh: BVH, triangles: np.ndarray, keep: np.ndarray) -> tuple[BVH, np.ndarray]:
+    """The binary BVH of the triangles `keep` (a mask over `triangles`) cut out of `bvh`
+    rather than built anew: leaves keep their kept triangles, boxes shrink to them (float32
+    bounds, exact), empty subtrees go, and a node left with one child is replaced by it. No
+    SAH build, so none of its temporaries (an emitter BVH of 2 x 10^6 light triangles built
+    anew peaked at 845 B a light). Returns the BVH over triangles[kept] (its `order` indexes
+    that subset) and `kept`, the input indices."""
+    from .bvh import BVH_NODE_DTYPE, sah_cost
+    keep = np.asarray(keep, bool)
+    kept = np.nonzero(keep)[0]
+    if bvh.empty or kept.size == 0:
+        empty = np.zeros(1, BVH_NODE_DTYPE)
+        empty['bmin'], empty['bmax'] = np.inf, -np.inf
+        return BVH(empty, np.zeros(0, np.int32), 0.0, 0, True), kept
+    nodes = bvh.nodes
+    first = nodes['first'].astype(np.int64)
+    count = nodes['count'].astype(np.int64)
+    n = nodes.shape[0]
+    is_leaf = count > 0
+    # The kept triangles in BVH order; each leaf's are a run of them.
+    keep_sorted = keep[bvh.order]
+    positions = np.nonzero(keep_sorted)[0]
+    kept_before = np.concatenate([[0], np.cumsum(keep_sorted)])
+    kcount = np.zeros(n, np.int64)
+    kfirst = np.zeros(n, np.int64)
+    kcount[is_leaf] = kept_before[first[is_leaf] + count[is_leaf]] - kept_before[first[is_leaf]]
+    kfirst[is_leaf] = kept_before[first[is_leaf]]
+    bmin = np.full((n, 3), np.inf, np.float32)
+    bmax = np.full((n, 3), -np.inf, np.float32)
+    # Each kept triangle's float32 box, a chunk at a time (no copy of all their vertices).
+    lo = np.empty((positions.size, 3), np.float32)
+    hi = np.empty((positions.size, 3), np.float32)
+    for c0 in range(0, positions.size, PACKETS_PER_CHUNK * 4):
+        v = np.asarray(triangles[bvh.order[positions[c0:c0 + PACKETS_PER_CHUNK * 4]]], np.float32)
+        lo[c0:c0 + v.shape[0]] = v.min(axis=1)
+        hi[c0:c0 + v.shape[0]] = v.max(axis=1)
+    leaves = np.nonzero(is_leaf & (kcount > 0))[0]
+    leaves = leaves[np.argsort(kfirst[leaves])]                         # runs in order
+    bmin[leaves] = np.minimum.reduceat(lo, kfirst[leaves], axis=0)
+    bmax[leaves] = np.maximum.reduceat(hi, kfirst[leaves], axis=0)
+    del lo, hi
+    # Depth levels from the root; then children before parents: counts, boxes, and the node
+    # each one stands for once one-child chains are skipped.
+    levels = [np.array([0])]
+    while True:
+        inner = levels[-1][~is_leaf[levels[-1]]]
+        if inner.size == 0:
+            break
+        levels.append(np.concatenate([first[inner], first[inner] + 1]))
+    stands_for = np.arange(n)
+    for level in reversed(levels):
+        inner = level[~is_leaf[level]]
+        c0, c1 = first[inner], first[inner] + 1
+        kcount[inner] = kcount[c0] + kcount[c1]
+        bmin[inner] = np.minimum(bmin[c0], bmin[c1])
+        bmax[inner] = np.maximum(bmax[c0], bmax[c1])
+        both = (kcount[c0] > 0) & (kcount[c1] > 0)
+        stands_for[inner] = np.where(both, inner, np.where(kcount[c0] > 0, stands_for[c0],
+                                                           stands_for[c1]))
+    # The pruned tree, breadth first, siblings adjacent.
+    old_ids = [np.array([stands_for[0]])]
+    new_first = []
+    start = 1
+    while True:
+        level = old_ids[-1]
+        inner = ~is_leaf[level]
+        kids = np.stack([stands_for[first[level[inner]]], stands_for[first[level[inner]] + 1]],
+                        axis=1).reshape(-1)
+        nf = np.zeros(level.size, np.int64)
+        nf[inner] = start + 2 * np.arange(int(inner.sum()))
+        new_first.append(nf)
+        if kids.size == 0:
+            break
+        old_ids.append(kids)
+        start += kids.size
+    ids = np.concatenate(old_ids)
+    out = np.zeros(ids.size, BVH_NODE_DTYPE)
+    out['bmin'], out['bmax'] = bmin[ids], bmax[ids]
+    leaf = is_leaf[ids]
+    out['first'] = np.where(leaf, kfirst[ids], np.concatenate(new_first))
+    out['count'] = np.where(leaf, kcount[ids], 0)
+    subset = np.full(keep.shape[0], -1, np.int64)
+    subset[kept] = np.arange(kept.size)
+    order = subset[bvh.order[positions]].astype(np.int32)
+    return BVH(out, order, sah_cost(out), len(old_ids) - 1, False), kept
+
+
+def build_emitter_bvh(triangles: np.ndarray, tri_light: np.ndarray, bvh: BVH | None = None):
     """A wide BVH over the emitting triangles only, and each of its slots' light (-1 for
     padding): the direct integrator's BSDF rays look for the nearest emitter in it first, and
-    test the full scene for occlusion only up to that emitter, which most rays never reach."""
+    test the full scene for occlusion only up to that emitter, which most rays never reach.
+    Cut out of the scene's `bvh` when given (prune_bvh), else built."""
     from .bvh import build_bvh
-    emitting = np.nonzero(np.asarray(tri_light) >= 0)[0]
-    sub = np.asarray(triangles)[emitting]
-    wide = build_wide_bvh(build_bvh(sub), sub)
+    emitting = np.asarray(tri_light) >= 0
+    if bvh is not None:
+        binary, kept = prune_bvh(bvh, triangles, emitting)
+    else:
+        kept = np.nonzero(emitting)[0]
+        binary = build_bvh(np.asarray(triangles)[kept])
+    wide = build_wide_bvh(binary, triangles, kept)
     slot = wide.slot_triangle
-    light = np.where(slot >= 0, np.asarray(tri_light)[emitting[np.maximum(slot, 0)]]
-                     if emitting.size else -1, -1).astype(np.int32)
+    light = np.where(slot >= 0, np.asarray(tri_light)[kept[np.maximum(slot, 0)]]
+                     if kept.size else -1, -1).astype(np.int32)
     return wide, light
 
 

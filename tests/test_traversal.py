@@ -5,7 +5,7 @@ import pyopencl as cl
 import pytest
 
 from manylights.bvh import build_bvh, intersect_brute
-from manylights.wide_bvh import build_wide_bvh
+from manylights.wide_bvh import build_wide_bvh, prune_bvh
 
 from clprograms import build_test_program
 
@@ -44,9 +44,9 @@ def triangle_soup(rng, n, kind):
     return (centres + rng.normal(0, 1, (n, 3, 3)) * size).astype(np.float32)
 
 
-def trace(ctx, tris, o, d, tmin, tmax):
+def trace(ctx, tris, o, d, tmin, tmax, bvh=None):
     queue = cl.CommandQueue(ctx)
-    bvh = build_bvh(tris)
+    bvh = build_bvh(tris) if bvh is None else bvh
     wide = build_wide_bvh(bvh, tris)
     prg = build_test_program(ctx, KERNEL, files=["types.cl", "geometry.cl", "bvh.cl"])
     mf = cl.mem_flags
@@ -107,3 +107,40 @@ def test_axis_parallel_rays_and_empty_scene(ctx_factory):
     assert tri[0] == -1 and not occ[0]
     t, tri, occ = trace(ctx, np.zeros((0, 3, 3), np.float32), o, d, 0.0, np.inf)
     assert np.all(tri == -1) and not occ.any()
+
+
+def test_pruned_bvh_traces_as_its_triangles_alone(ctx_factory):
+    """prune_bvh (the emitter BVH cut out of the scene's): closest and any hit over the kept
+    triangles, against brute force over them alone; boxes nest and hold their triangles."""
+    ctx = ctx_factory()
+    rng = np.random.default_rng(13)
+    tris = triangle_soup(rng, 4000, "clustered")
+    keep = rng.random(len(tris)) < 0.25
+    keep[:3] = True
+    pruned, kept = prune_bvh(build_bvh(tris), tris, keep)
+    sub = tris[kept]
+    assert np.array_equal(kept, np.nonzero(keep)[0])
+    assert np.array_equal(np.sort(pruned.order), np.arange(len(sub)))
+    nodes = pruned.nodes
+    inner = np.nonzero(nodes["count"] == 0)[0]
+    for c in (nodes["first"][inner], nodes["first"][inner] + 1):
+        assert np.all(nodes["bmin"][c] >= nodes["bmin"][inner])
+        assert np.all(nodes["bmax"][c] <= nodes["bmax"][inner])
+    leaf = np.nonzero(nodes["count"] > 0)[0]
+    for i in leaf[:200]:
+        t = sub[pruned.order[nodes["first"][i]:nodes["first"][i] + nodes["count"][i]]]
+        assert np.all(t.min(axis=(0, 1)) >= nodes["bmin"][i])
+        assert np.all(t.max(axis=(0, 1)) <= nodes["bmax"][i])
+    n = 3000
+    o = rng.uniform(-1.5, 1.5, (n, 3))
+    d = sub[rng.integers(0, len(sub), n)].mean(axis=1) - o   # aimed at kept triangles
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    t, tri, occ = trace(ctx, sub, o, d, 0.0, np.inf, bvh=pruned)
+    t_ref, _ = intersect_brute(sub, o.astype(np.float32), d.astype(np.float32), 0.0, np.inf)
+    agree = np.isfinite(t) == np.isfinite(t_ref)
+    assert agree.mean() > 0.998 and np.isfinite(t_ref).mean() > 0.5
+    both = agree & np.isfinite(t_ref)
+    np.testing.assert_allclose(t[both], t_ref[both], rtol=1e-4, atol=1e-5)
+    assert (occ == np.isfinite(t)).mean() > 0.998
+    # Nothing kept: an empty tree.
+    assert prune_bvh(build_bvh(tris), tris, np.zeros(len(tris), bool))[0].empty

@@ -25,6 +25,7 @@ float3 radiance(const Scene *s, Ray ray, Rng *rng, Counters *counters)
     r.d = wi;
     r.tmin = 0.0f;
     r.tmax = INFINITY;
+#ifdef EMITTER_BVH
     /* Only emission found by this ray counts, so look for the nearest emitter first, in the
      * emitters' own BVH, and test the scene for anything in front of it only when there is
      * one: the same answer as the scene's closest hit (bar exact ties), but most BSDF rays
@@ -33,11 +34,21 @@ float3 radiance(const Scene *s, Ray ray, Rng *rng, Counters *counters)
     if (he.tri == NO_HIT)
         return L;
     light = s->emitter_light[he.tri];
-    global const Light *hl = &s->lights[light];
-    if (!(dot(vload3(0, hl->n), -wi) > 0.0f))
-        return L;
     r.tmax = he.t;
     if (occluded(s, r))
+        return L;
+#else
+    /* Nearly every triangle emits (manylights.kernels.EMITTER_BVH_MAX_SHARE): the emitters'
+     * BVH would be the scene's, so one closest hit. */
+    Hit he = intersect_closest(s, r);
+    if (he.tri == NO_HIT)
+        return L;
+    light = s->tri_light[he.tri];
+    if (light == NO_LIGHT)
+        return L;
+#endif
+    global const Light *hl = &s->lights[light];
+    if (!(dot(vload3(0, hl->n), -wi) > 0.0f))
         return L;
     /* f cos / pdf = albedo for a cosine-sampled Lambertian direction. */
     L += sp.albedo * vload3(0, hl->emission) * bsdf_hit_weight(s, &sp, light, wi, he.t, pdf);
