@@ -476,9 +476,15 @@ def target_notes(scenes: dict) -> list[str]:
         if t_ours and peers:
             best_peer = min(peers, key=peers.get)
             r = t_ours / peers[best_peer]
+            a = q[ours_label]["agreement"]
+            caveat = ""
+            if a["bias_floor"] > 0.1 * TARGET:
+                caveat = (f"; but our image is biased (floor {a['bias_floor']:.2e}, mean "
+                          f"{a['mean_ratio'][1]:.3f} of the reference's): the target is reached "
+                          "early only because it lies above that floor")
             notes.append(f"target: many-1000, time to relMSE {TARGET}: ours ({m['best_estimator']}) "
                          f"{t_ours:.3g} s, best peer {best_peer} {peers[best_peer]:.3g} s, ratio "
-                         f"{r:.3f} (target <= 0.5): {'met' if r <= 0.5 else 'NOT met'}")
+                         f"{r:.3f} (target <= 0.5): {'met' if r <= 0.5 else 'NOT met'}{caveat}")
         elif t_ours is None:
             notes.append(f"target: many-1000: our best estimator did not reach relMSE {TARGET} "
                          "within the measured curve")
