@@ -1,21 +1,26 @@
 """Render peers: samples per second and equal-time quality of our `direct` integrator
-beside Mitsuba 3 (llvm_ad_rgb, `direct`) and Cycles (PyPI bpy, CPU, max bounces 0), on
-cornell-36 and a generated 1,000-light scene (four decades of power, a fifth of the lights
-enclosed), measured in one run.
+beside Mitsuba 3 (llvm_ad_rgb, `direct`), Cycles (PyPI bpy, CPU, max bounces 0) and, in a
+full run, LuxCore (PyPI pyluxcore, PATHCPU, path depth 1), on cornell-36 and a generated
+1,000-light scene (four decades of power, a fifth of the lights enclosed), in one run.
 
     python benchmarks/peers_render.py [--quick] [-o DIR] [--peer-python PATH]
 
 1. Samples per second: a fixed spp per scene, each configuration warmed up once, then the
    timed renders interleaved (ours, Mitsuba, Cycles, ours, ...) so machine load falls on
    all alike; the median wall time of a render call (ours: render(); Mitsuba: mi.render
-   and the copy to numpy; Cycles: bpy.ops.render.render with persistent data).
-2. Equal-time quality: each of our best estimator (the most efficient at the fixed spp,
-   by its own variance estimate), Mitsuba 3 with emitters weighted by power and Cycles
-   with its light tree renders at 1, 2, 4, ... spp (a fresh render each, timed as above)
+   and the copy to numpy; Cycles: bpy.ops.render.render with persistent data; LuxCore:
+   its render-engine time, the DLS cache built once by the warm-up and loaded after).
+2. Equal-time quality: each of our best estimator (the most efficient at the fixed spp:
+   1 / (relMSE x seconds), its relMSE from two repeats' difference), Mitsuba 3 with
+   emitters weighted by power, Cycles with its light tree and LuxCore with its DLS cache
+   renders at 1, 2, 4, ... spp (a fresh render each, timed as above)
    until it passes both the horizon (10 s; 2 s with --quick) and relMSE 0.01; relMSE is
-   against ONE shared reference per scene, our best estimator at high spp with another
-   seed; time to 0.01 and relMSE at the horizon are read off the log-log curve
-   (manylights.analysis.metrics.time_to_target_detail; never extrapolated).
+   against ONE shared reference per scene, rendered for 120 s (10 s quick) with other
+   seeds by the most efficient peer configuration of step 1 (a renderer other than ours,
+   so that a bias of ours shows as our floor); time to 0.01 and relMSE at the horizon are read off the log-log curve
+   (manylights.analysis.metrics.time_to_target_detail; never extrapolated). The
+   reference is cached in the output folder (reused by later runs into the same folder,
+   quick ones included, while the scene and the reference renderer are unchanged).
    Each renderer's agreement with the reference is checked: its last render and a second
    one of the same spp with another seed give its own noise, relMSE(last, ref) minus that
    noise and the reference's own expected relMSE is the renderer's bias floor.
@@ -550,8 +555,8 @@ def run(quick: bool, out_dir: str | os.PathLike | None = None, python: str | Non
                      + ("" if quick else "; LuxCore (emission gain = radiance) / ours = "
                         + (f"{cal['luxcore_over_ours']:.4f}" if "luxcore_over_ours" in cal else "—")))
     if quick:
-        unavailable.append("LuxCore: not in --quick (every LuxCore render session rebuilds its "
-                           "DLS cache, several seconds each)")
+        unavailable.append("LuxCore: not in --quick (its warm-up builds the DLS cache: about a "
+                           "minute on many-1000)")
     notes += target_notes(scenes)
     result = section("Render peers: samples/s and equal-time quality", rows, notes, unavailable,
                      machine=m0, settings=st, calibration=cal,
