@@ -18,16 +18,24 @@ inline float power_heuristic(float a, float b)
     return 1.0f / (1.0f + r * r);
 }
 
-/* Is the segment from the shading point to a point at distance dist along wi free? */
+/* Is the segment from the shading point to a point at distance dist along wi free? The ray
+ * leaves from the point lifted off its surface and is aimed from there at the light point: a
+ * ray lifted but still along wi would run parallel to the segment, meet the light's plane
+ * eps / cos(theta_l) before the light point, and, once the light is over 60 degrees off its
+ * normal (cos < 1/2), before tmax: the light would shadow itself. */
 inline bool visible(const Scene *s, const ShadingPoint *sp, float3 wi, float dist, Counters *counters)
 {
     float eps = ray_epsilon(sp->p);
     Ray shadow;
     shadow.o = sp->p + sp->n * eps;
-    shadow.d = wi;
+    float3 to = (sp->p + wi * dist) - shadow.o;
+    float len = sqrt(dot(to, to));
+    if (!(len > 0.0f))
+        return false;
+    shadow.d = to / len;
     shadow.tmin = 0.0f;
     /* Stop short of the light's surface so the light itself does not occlude. */
-    shadow.tmax = dist - 2.0f * eps;
+    shadow.tmax = len - 2.0f * eps;
     if (!(shadow.tmax > 0.0f))
         return false;
     counters->shadow_rays += 1u;
