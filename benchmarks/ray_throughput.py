@@ -178,7 +178,8 @@ def shadow_rays(scene, primary: np.ndarray, t: np.ndarray, tri: np.ndarray,
                 seed: int) -> np.ndarray:
     """Shadow rays from the primary hits (t finite, tri the input-order triangle hit) to a
     point on a light chosen uniformly, the point uniform on the light (area lights: by area;
-    point lights: the point), kept where the renderer would trace them."""
+    point lights: the point), kept where the renderer would trace them, and made as it makes
+    them."""
     from manylights.scene import LIGHT_PARALLELOGRAM, LIGHT_TRIANGLE
     lights = scene.lights
     hit = np.isfinite(t)
@@ -205,9 +206,14 @@ def shadow_rays(scene, primary: np.ndarray, t: np.ndarray, tri: np.ndarray,
         wi /= dist[:, None]
     ln = lights.normal[li]
     area = kind != 2
-    keep = ((dist > 2 * eps) & ((wi * n).sum(axis=1) > 0)
+    # As cl/nee.cl's visible(): from the lifted origin, aimed at the light point.
+    to = x - origin
+    length = np.linalg.norm(to, axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        to /= length[:, None]
+    keep = ((dist > 0) & (length > 2 * eps) & ((wi * n).sum(axis=1) > 0)
             & (~area | ((ln * -wi).sum(axis=1) > 0)))
-    return ray_records(origin[keep], wi[keep], 0.0, (dist - 2 * eps)[keep])
+    return ray_records(origin[keep], to[keep], 0.0, (length - 2 * eps)[keep])
 
 
 # ---------------------------------------------------------------------------------------------
