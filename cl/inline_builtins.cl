@@ -8,9 +8,11 @@
  * the builtins' semantics where it matters: fmin/fmax return the other operand when one is
  * NaN (the slab test relies on it for 0 * inf), vload/vstore need only element alignment.
  * A macro maps each builtin name onto its version (PoCL's headers define the names as macros
- * too, hence the #undef), so every file below uses them unchanged;
- * on a GPU they compile to the same few instructions the builtins would. */
+ * too, hence the #undef), so every file below uses them unchanged. The host asks for them
+ * (-DINLINE_BUILTINS, manylights.kernels.device_options) on PoCL's CPU device only: they use
+ * clang's overloadable attribute and builtins, and other compilers inline their own. */
 
+#ifdef INLINE_BUILTINS
 #define ALWAYS_INLINE inline __attribute__((always_inline))
 #define OVERLOAD ALWAYS_INLINE __attribute__((overloadable))
 
@@ -141,3 +143,7 @@ OVERLOAD int ml_any(int4 c) { return (c.x | c.y | c.z | c.w) < 0; }
 #define normalize ml_normalize
 #undef mul_hi
 #define mul_hi ml_mul_hi
+
+#else
+#define ALWAYS_INLINE inline
+#endif

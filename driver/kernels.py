@@ -130,14 +130,25 @@ def render_program_spec(scene: Scene, options: RenderOptions | str) -> ProgramSp
 _PROGRAMS = {}
 
 
+def device_options(ctx) -> list[str]:
+    """Build options that depend on the device rather than the scene: PoCL on a CPU gets
+    cl/inline_builtins.cl's inline builtins (its own are calls there)."""
+    import pyopencl as cl
+    dev = ctx.devices[0]
+    pocl_cpu = "Portable Computing Language" in dev.platform.name and bool(
+        dev.type & cl.device_type.CPU)
+    return ["-DINLINE_BUILTINS"] if pocl_cpu else []
+
+
 def build(ctx, spec: ProgramSpec):
     """Build (or fetch from the cache) the program for this spec on ctx's device."""
     import pyopencl as cl
-    key = (ctx.int_ptr, spec.cache_key())
+    extra = device_options(ctx)
+    key = (ctx.int_ptr, spec.cache_key(), tuple(extra))
     prg = _PROGRAMS.get(key)
     if prg is None:
         try:
-            prg = cl.Program(ctx, spec.source()).build(options=spec.options)
+            prg = cl.Program(ctx, spec.source()).build(options=spec.options + extra)
         except cl.RuntimeError as e:
             # #line directives make the compiler name the cl/ file and line of each message.
             log = str(e).splitlines() or ["(no compiler log)"]

@@ -2,9 +2,9 @@
 
 import pyopencl as cl
 
-from manylights.kernels import COMMON_HEAD, assemble
+from manylights.kernels import COMMON_HEAD, assemble, device_options
 
 
 def build_test_program(ctx, kernel_source: str, defines=(), files=COMMON_HEAD):
     src = assemble(list(files)) + '\n#line 1 "test-kernel"\n' + kernel_source
-    return cl.Program(ctx, src).build(options=["-D" + d for d in defines])
+    return cl.Program(ctx, src).build(options=["-D" + d for d in defines] + device_options(ctx))

@@ -5,7 +5,7 @@ import numpy as np
 import pyopencl as cl
 
 from manylights.buffers import light_records
-from manylights.kernels import render_program_spec
+from manylights.kernels import device_options, render_program_spec
 from manylights.options import RenderOptions
 from manylights.render import light_structures
 
@@ -76,7 +76,7 @@ class SamplerHarness:
         self.scene = scene
         spec = render_program_spec(scene, RenderOptions(estimator=estimator, mis=False))
         self.program = cl.Program(ctx, spec.source() + '\n#line 1 "test-kernel"\n' + KERNEL).build(
-            options=spec.options + ["-Werror"])
+            options=spec.options + device_options(ctx) + ["-Werror"])
         self.cdf_scratch = spec.has("CDF_SCRATCH")
         mf = cl.mem_flags
         ro = mf.READ_ONLY | mf.COPY_HOST_PTR

@@ -111,3 +111,25 @@ def test_mul_hi_64(ctx_factory):
     cl.enqueue_copy(queue, out, bo)
     ref = [(int(x) * int(y)) >> 64 for x, y in zip(a, b)]
     assert [int(v) for v in out] == ref
+
+
+def test_programs_without_the_inline_builtins_render_the_same_image(monkeypatch):
+    """Devices other than PoCL's CPU build with their own builtins (no -DINLINE_BUILTINS):
+    that program compiles and renders the same image up to float rounding."""
+    from pathlib import Path
+
+    from manylights import kernels
+    from manylights.options import RenderOptions
+    from manylights.render import Renderer, render
+    from manylights.xmlscene import load_scene
+    scene = load_scene(Path(__file__).resolve().parents[1] / "scenes" / "cornell-36.xml")
+    scene.sensor.width, scene.sensor.height = 32, 24
+    images = []
+    for inline in (True, False):
+        if not inline:
+            monkeypatch.setattr(kernels, "device_options", lambda ctx: [])
+        r = Renderer(scene, RenderOptions("tree"))
+        images.append(render(scene, spp=4, seed=3, renderer=r).mean)
+    a, b = images
+    assert abs(a.mean() / b.mean() - 1) < 1e-4
+    assert np.mean(np.abs(a - b) <= 1e-3 * np.maximum(np.abs(b), 1e-3)) > 0.99
