@@ -79,12 +79,13 @@ kernel void render_pass(RENDER_PASS_PARAMS, global float *out, global uint *coun
 #ifdef cl_khr_fp64
 #pragma OPENCL EXTENSION cl_khr_fp64 : enable
 
-/* sum and sum_sq: (num_pixels, 3) doubles, count the samples added to each, by pixel index
- * (the list may be in any order); nonfinite, by item, the samples of this pass left out
- * because a channel is not finite (as manylights.accumulate). */
+/* sum and sum_sq: (pixels, 3) doubles, count the samples added to each, indexed by pixel
+ * (the list may be in any order) or, with by_item, by the item's place in the list (a
+ * region's own accumulators); nonfinite, by item, the samples of this pass left out because
+ * a channel is not finite (as manylights.accumulate). */
 kernel void render_pass_sums(RENDER_PASS_PARAMS, global double *sum, global double *sum_sq,
                              global ulong *count, global uint *nonfinite,
-                             global uint *counters_out)
+                             global uint *counters_out, uint by_item)
 {
     /* No fused multiply-add: the host's sums square and add in two roundings. */
     #pragma OPENCL FP_CONTRACT OFF
@@ -95,7 +96,7 @@ kernel void render_pass_sums(RENDER_PASS_PARAMS, global double *sum, global doub
     RENDER_PASS_SCENE(s, gid);
     uint pixel = pixels[i];
     Counters counters = {0u, 0u, 0u};
-    size_t j = pixel;
+    size_t j = by_item ? i : pixel;
     double s0 = sum[3 * j], s1 = sum[3 * j + 1], s2 = sum[3 * j + 2];
     double q0 = sum_sq[3 * j], q1 = sum_sq[3 * j + 1], q2 = sum_sq[3 * j + 2];
     ulong n = count[j];

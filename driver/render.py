@@ -302,9 +302,11 @@ class DeviceSums:
 
 @device_memory_errors("rendering a pass")
 def run_pass_sums(r: "Renderer", sums: DeviceSums, seed: int, sample0: int,
-                  count: int, pixels: np.ndarray | None = None) -> PassResult:
+                  count: int, pixels: np.ndarray | None = None,
+                  by_item: bool = False) -> PassResult:
     """Samples sample0 .. sample0 + count - 1 of each pixel in `pixels` (default: all, in
-    scanline order: Morton order measured no faster here) added to the device's sums; the
+    scanline order: Morton order measured no faster here) added to the device's sums, at the
+    pixel's index or, `by_item`, at its place in `pixels` (sums of len(pixels)); the
     PassResult has no samples (an empty array), and the non-finite ones are counted into the
     accumulator as Accumulator.add would."""
     import pyopencl as cl
@@ -315,7 +317,7 @@ def run_pass_sums(r: "Renderer", sums: DeviceSums, seed: int, sample0: int,
     counters_buf = cl.Buffer(r.ctx, cl.mem_flags.WRITE_ONLY, counters.nbytes)
     events = r._launch(r.sums_kernel, n, lambda item0, items: r._scene_args(
         pix_buf, item0, items, n, seed, sample0, count) + (
-        sums.sum, sums.sum_sq, sums.count, sums.nonfinite, counters_buf))
+        sums.sum, sums.sum_sq, sums.count, sums.nonfinite, counters_buf, np.uint32(by_item)))
     cl.enqueue_copy(r.queue, counters, counters_buf, wait_for=events)
     cl.enqueue_copy(r.queue, nonfinite, sums.nonfinite, wait_for=events)
     r.queue.finish()

@@ -33,7 +33,7 @@ from .allocation import (Trial, allocate, choose_estimators, option_label, tile_
                          trial_pixels)
 from .regions import (AUTO, OPTION_KEYS, MaskMap, Plan, ShapesMap, VarianceMap, box_filter, id_dtype,
                       load_plan, max_filter, relative_variance, variance_map)
-from .render import DeviceScene, Renderer, RenderResult
+from .render import DeviceScene, DeviceSums, Renderer, RenderResult, run_pass_sums
 from .scene import Scene
 
 
@@ -98,10 +98,20 @@ def _device_scene(scene: Scene, device, device_scene) -> DeviceScene:
     return device_scene
 
 
-def _run(job: _Job, count: int, local: Accumulator) -> int:
+def _run(job: _Job, count: int, local: Accumulator, sums: dict) -> int:
+    """One pass of `job` into `local` (its own accumulators, in its pixels' order): on the
+    device where it has doubles (DeviceSums indexed by place in the list, read back into
+    `local` by _render_jobs), else through the host."""
     t0 = time.perf_counter()
-    res = job.renderer.run_pass(job.seed, job.done, count, job.pixels)
-    local.add(res.samples)
+    r = job.renderer
+    if r.sums_kernel is not None:
+        if id(local) not in sums:
+            sums[id(local)] = DeviceSums(r, local)
+        res = run_pass_sums(r, sums[id(local)], job.seed, job.done, count, job.pixels,
+                            by_item=True)
+    else:
+        res = r.run_pass(job.seed, job.done, count, job.pixels)
+        local.add(res.samples)
     job.seconds += time.perf_counter() - t0
     job.kernel_seconds += res.kernel_seconds
     job.shadow_rays += res.shadow_rays
@@ -131,18 +141,22 @@ def _render_jobs(jobs, acc: Accumulator, bar: Progress, wall0: float,
         local.append(a)
     done_samples = 0
     partial = False
+    device_sums = {}   # id(local accumulator) -> its DeviceSums
     while True:
         live = [k for k, j in enumerate(jobs) if j.done < j.spp]
         if not live:
             break
         k = min(live, key=lambda k: (jobs[k].done / jobs[k].spp, jobs[k].rid))
         j = jobs[k]
-        done_samples += _run(j, min(j.pass_size, j.spp - j.done), local[k])
+        done_samples += _run(j, min(j.pass_size, j.spp - j.done), local[k], device_sums)
         shown = bar_offset + done_samples
         bar.update(shown, shown / max(time.perf_counter() - wall0, 1e-9))
         if should_stop is not None and should_stop() and any(j.done < j.spp for j in jobs):
             partial = True
             break
+    for a in local:
+        if id(a) in device_sums:
+            device_sums[id(a)].read_back()
     for i, a in zip(index, local):
         for name in _FIELDS:
             getattr(acc, name)[i] = getattr(a, name)

@@ -83,6 +83,20 @@ def test_every_pixel_equals_a_full_render_with_its_regions_options(scene, ds):
     assert res.metadata["programs"] == 3 and res.metadata["nonfinite_samples"] == 0
 
 
+def test_regions_through_the_host_equal_regions_on_the_device(scene, ds, monkeypatch):
+    """A device without doubles accumulates each region on the host: the same image."""
+    dev = render_selective(scene, three_regions(), seed=9, device_scene=ds, pass_size=3)
+    init = Renderer.__init__
+
+    def host_only(self, *a, **k):
+        init(self, *a, **k)
+        self.sums_kernel = None
+    monkeypatch.setattr(Renderer, "__init__", host_only)
+    host = render_selective(scene, three_regions(), seed=9, device_scene=ds, pass_size=3)
+    assert np.array_equal(dev.mean, host.mean) and np.array_equal(dev.samples, host.samples)
+    assert np.array_equal(dev.variance, host.variance)
+
+
 def test_the_seeds_half_red_example(scene, ds):
     res = render_selective(scene, PLANS / "half-red.toml", seed=3, spp=6, device_scene=ds)
     left = np.zeros((H, W), bool)
