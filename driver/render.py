@@ -26,7 +26,7 @@ from .memory import check_pass_fits, check_scene_fits, device_memory_errors
 from .options import RenderOptions
 from .progress import Progress
 from .scene import Scene
-from .wide_bvh import build_wide_bvh
+from .wide_bvh import build_wide_bvh, slot_values
 
 LOCAL_SIZE = 64
 # Samples (pixels x spp, weighted by shadow rays per sample) one pass aims at: big enough to
@@ -64,7 +64,8 @@ def light_structures(scene: Scene, names, bvh=None) -> dict[str, np.ndarray]:
         out["alias"] = build_alias_table(light_power(scene.lights))
     if "emitters" in names:
         from .wide_bvh import build_emitter_bvh
-        wide, light = build_emitter_bvh(scene.triangles, scene.tri_light, bvh)
+        wide, light = build_emitter_bvh(scene.triangles, scene.tri_light,
+                                        build_bvh(scene.triangles) if bvh is None else bvh)
         out["emitter_packets"], out["emitter_nodes"], out["emitter_light"] = (
             wide.packets, wide.nodes, light)
     if "tree" in names:
@@ -97,15 +98,11 @@ class DeviceScene:
         self.wide_bvh = wide = build_wide_bvh(self.bvh, scene.triangles)
         self.bvh_seconds = time.perf_counter() - t0
         slot = wide.slot_triangle
-        pad = slot < 0
         ctx = self.ctx
         self.buffers = {
             "tri_packets": _upload(ctx, wide.packets),
-            # Padding slots are never hit (zero area); material 0 and no light keep them valid.
-            "tri_material": _upload(ctx, np.where(pad, 0, np.asarray(scene.tri_material, np.int32)[
-                np.maximum(slot, 0)] if scene.num_triangles else 0).astype(np.int32)),
-            "tri_light": _upload(ctx, np.where(pad, -1, np.asarray(scene.tri_light, np.int32)[
-                np.maximum(slot, 0)] if scene.num_triangles else -1).astype(np.int32)),
+            "tri_material": _upload(ctx, slot_values(slot, scene.tri_material, 0)),
+            "tri_light": _upload(ctx, slot_values(slot, scene.tri_light, -1)),
             "nodes": _upload(ctx, wide.nodes),
             "materials": _upload(ctx, material_records(scene)),
             "lights": _upload(ctx, light_records(scene.lights)),
@@ -262,11 +259,38 @@ class Renderer:
         events = self._launch(self.kernel, n, lambda item0, items: self._scene_args(
             pix_buf, item0, items, n, seed, sample0, count) + (out_buf, counters_buf))
         cl.enqueue_copy(self.queue, out, out_buf, wait_for=events)
+        return self._pass_result(events, counters, counters_buf, out)
+
+    @device_memory_errors("rendering a pass")
+    def run_pass_sums(self, sums: "DeviceSums", seed: int, sample0: int, count: int,
+                      pixels: np.ndarray | None = None, by_item: bool = False) -> PassResult:
+        """As run_pass, the samples added to the device's sums instead (render_pass_sums), at
+        each pixel's index or, `by_item`, at its place in `pixels` (sums of len(pixels));
+        pixels default to all, in scanline order (Morton order measured no faster here). The
+        PassResult has no samples (an empty array); the non-finite ones are counted into the
+        accumulator as Accumulator.add would."""
+        import pyopencl as cl
+        self._check_pass(seed, sample0, count)
+        pix_buf, n = self._pixels_buffer(pixels)
+        counters = np.empty((n, len(COUNTERS)), np.uint32)
+        nonfinite = np.empty(n, np.uint32)
+        counters_buf = cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY, counters.nbytes)
+        events = self._launch(self.sums_kernel, n, lambda item0, items: self._scene_args(
+            pix_buf, item0, items, n, seed, sample0, count) + (
+            sums.sum, sums.sum_sq, sums.count, sums.nonfinite, counters_buf, np.uint32(by_item)))
+        cl.enqueue_copy(self.queue, nonfinite, sums.nonfinite, wait_for=events)
+        res = self._pass_result(events, counters, counters_buf, np.zeros((0, n, 3), np.float32))
+        sums.acc.nonfinite += int(nonfinite.sum(dtype=np.int64))
+        return res
+
+    def _pass_result(self, events, counters, counters_buf, samples) -> PassResult:
+        """Wait for a pass's launches; its counters' totals and kernel seconds."""
+        import pyopencl as cl
         cl.enqueue_copy(self.queue, counters, counters_buf, wait_for=events)
         self.queue.finish()
         kernel_seconds = sum((ev.profile.end - ev.profile.start) * 1e-9 for ev in events)
         totals = counters.sum(axis=0, dtype=np.int64)
-        return PassResult(out, int(totals[0]), kernel_seconds,
+        return PassResult(samples, int(totals[0]), kernel_seconds,
                           {name: int(v) for name, v in zip(COUNTERS[1:], totals[1:])})
 
 
@@ -298,34 +322,6 @@ class DeviceSums:
         self.queue.finish()
         self.acc.count[:] = count
         return self.acc
-
-
-@device_memory_errors("rendering a pass")
-def run_pass_sums(r: "Renderer", sums: DeviceSums, seed: int, sample0: int,
-                  count: int, pixels: np.ndarray | None = None,
-                  by_item: bool = False) -> PassResult:
-    """Samples sample0 .. sample0 + count - 1 of each pixel in `pixels` (default: all, in
-    scanline order: Morton order measured no faster here) added to the device's sums, at the
-    pixel's index or, `by_item`, at its place in `pixels` (sums of len(pixels)); the
-    PassResult has no samples (an empty array), and the non-finite ones are counted into the
-    accumulator as Accumulator.add would."""
-    import pyopencl as cl
-    r._check_pass(seed, sample0, count)
-    pix_buf, n = r._pixels_buffer(pixels)
-    counters = np.empty((n, len(COUNTERS)), np.uint32)
-    nonfinite = np.empty(n, np.uint32)
-    counters_buf = cl.Buffer(r.ctx, cl.mem_flags.WRITE_ONLY, counters.nbytes)
-    events = r._launch(r.sums_kernel, n, lambda item0, items: r._scene_args(
-        pix_buf, item0, items, n, seed, sample0, count) + (
-        sums.sum, sums.sum_sq, sums.count, sums.nonfinite, counters_buf, np.uint32(by_item)))
-    cl.enqueue_copy(r.queue, counters, counters_buf, wait_for=events)
-    cl.enqueue_copy(r.queue, nonfinite, sums.nonfinite, wait_for=events)
-    r.queue.finish()
-    sums.acc.nonfinite += int(nonfinite.sum(dtype=np.int64))
-    kernel_seconds = sum((ev.profile.end - ev.profile.start) * 1e-9 for ev in events)
-    totals = counters.sum(axis=0, dtype=np.int64)
-    return PassResult(np.zeros((0, n, 3), np.float32), int(totals[0]), kernel_seconds,
-                      {name: int(v) for name, v in zip(COUNTERS[1:], totals[1:])})
 
 
 @dataclass
@@ -388,7 +384,7 @@ def render(scene: Scene, options: RenderOptions | str = "uniform", spp: int | No
     while done < spp:
         count = min(k, spp - done)
         if sums is not None:
-            res = run_pass_sums(r, sums, seed, done, count)
+            res = r.run_pass_sums(sums, seed, done, count)
         else:
             res = r.run_pass(seed, done, count)
             acc.add(res.samples)

@@ -33,7 +33,7 @@ from .allocation import (Trial, allocate, choose_estimators, option_label, tile_
                          trial_pixels)
 from .regions import (AUTO, OPTION_KEYS, MaskMap, Plan, ShapesMap, VarianceMap, box_filter, id_dtype,
                       load_plan, max_filter, relative_variance, variance_map)
-from .render import DeviceScene, DeviceSums, Renderer, RenderResult, run_pass_sums
+from .render import DeviceScene, DeviceSums, Renderer, RenderResult
 from .scene import Scene
 
 
@@ -98,19 +98,16 @@ def _device_scene(scene: Scene, device, device_scene) -> DeviceScene:
     return device_scene
 
 
-def _run(job: _Job, count: int, local: Accumulator, sums: dict) -> int:
-    """One pass of `job` into `local` (its own accumulators, in its pixels' order): on the
-    device where it has doubles (DeviceSums indexed by place in the list, read back into
-    `local` by _render_jobs), else through the host."""
+def _run(job: _Job, count: int, local: Accumulator, sums: DeviceSums | None) -> int:
+    """One pass of `job` into `local` (its own accumulators, in its pixels' order): through
+    `sums`, their copy on the device (indexed by place in the list, read back into `local`
+    by _render_jobs), where the device has doubles, else through the host."""
     t0 = time.perf_counter()
-    r = job.renderer
-    if r.sums_kernel is not None:
-        if id(local) not in sums:
-            sums[id(local)] = DeviceSums(r, local)
-        res = run_pass_sums(r, sums[id(local)], job.seed, job.done, count, job.pixels,
-                            by_item=True)
+    if sums is not None:
+        res = job.renderer.run_pass_sums(sums, job.seed, job.done, count, job.pixels,
+                                         by_item=True)
     else:
-        res = r.run_pass(job.seed, job.done, count, job.pixels)
+        res = job.renderer.run_pass(job.seed, job.done, count, job.pixels)
         local.add(res.samples)
     job.seconds += time.perf_counter() - t0
     job.kernel_seconds += res.kernel_seconds
@@ -141,22 +138,23 @@ def _render_jobs(jobs, acc: Accumulator, bar: Progress, wall0: float,
         local.append(a)
     done_samples = 0
     partial = False
-    device_sums = {}   # id(local accumulator) -> its DeviceSums
+    device_sums = [DeviceSums(j.renderer, a) if j.renderer.sums_kernel is not None else None
+                   for j, a in zip(jobs, local)]
     while True:
         live = [k for k, j in enumerate(jobs) if j.done < j.spp]
         if not live:
             break
         k = min(live, key=lambda k: (jobs[k].done / jobs[k].spp, jobs[k].rid))
         j = jobs[k]
-        done_samples += _run(j, min(j.pass_size, j.spp - j.done), local[k], device_sums)
+        done_samples += _run(j, min(j.pass_size, j.spp - j.done), local[k], device_sums[k])
         shown = bar_offset + done_samples
         bar.update(shown, shown / max(time.perf_counter() - wall0, 1e-9))
         if should_stop is not None and should_stop() and any(j.done < j.spp for j in jobs):
             partial = True
             break
-    for a in local:
-        if id(a) in device_sums:
-            device_sums[id(a)].read_back()
+    for d in device_sums:
+        if d is not None:
+            d.read_back()
     for i, a in zip(index, local):
         for name in _FIELDS:
             getattr(acc, name)[i] = getattr(a, name)

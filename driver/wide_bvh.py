@@ -79,7 +79,7 @@ def build_wide_bvh(bvh: BVH, triangles: np.ndarray, index: np.ndarray | None = N
     # Leaves -> packets, in node order (so the packets of a leaf are contiguous).
     is_leaf = count > 0
     leaves = np.nonzero(is_leaf)[0]
-    packets_of = (count[leaves] + 3) // 4
+    packets_of = packets_of_node(count[leaves])
     if packets_of.max() > MAX_LEAF_PACKETS:
         raise ValueError(f"a leaf of {count[leaves].max()} triangles needs more than "
                          f"{MAX_LEAF_PACKETS} packets")
@@ -158,13 +158,11 @@ def prune_bvh(bvh: BVH, triangles: np.ndarray, keep: np.ndarray) -> tuple[BVH, n
     SAH build, so none of its temporaries (an emitter BVH of 2 x 10^6 light triangles built
     anew peaked at 845 B a light). Returns the BVH over triangles[kept] (its `order` indexes
     that subset) and `kept`, the input indices."""
-    from .bvh import BVH_NODE_DTYPE, sah_cost
+    from .bvh import BVH_NODE_DTYPE, build_bvh, sah_cost
     keep = np.asarray(keep, bool)
     kept = np.nonzero(keep)[0]
     if bvh.empty or kept.size == 0:
-        empty = np.zeros(1, BVH_NODE_DTYPE)
-        empty['bmin'], empty['bmax'] = np.inf, -np.inf
-        return BVH(empty, np.zeros(0, np.int32), 0.0, 0, True), kept
+        return build_bvh(np.zeros((0, 3, 3), np.float32)), kept
     nodes = bvh.nodes
     first = nodes['first'].astype(np.int64)
     count = nodes['count'].astype(np.int64)
@@ -238,23 +236,24 @@ def prune_bvh(bvh: BVH, triangles: np.ndarray, keep: np.ndarray) -> tuple[BVH, n
     return BVH(out, order, sah_cost(out), len(old_ids) - 1, False), kept
 
 
-def build_emitter_bvh(triangles: np.ndarray, tri_light: np.ndarray, bvh: BVH | None = None):
-    """A wide BVH over the emitting triangles only, and each of its slots' light (-1 for
-    padding): the direct integrator's BSDF rays look for the nearest emitter in it first, and
-    test the full scene for occlusion only up to that emitter, which most rays never reach.
-    Cut out of the scene's `bvh` when given (prune_bvh), else built."""
-    from .bvh import build_bvh
-    emitting = np.asarray(tri_light) >= 0
-    if bvh is not None:
-        binary, kept = prune_bvh(bvh, triangles, emitting)
-    else:
-        kept = np.nonzero(emitting)[0]
-        binary = build_bvh(np.asarray(triangles)[kept])
+def slot_values(slot_triangle: np.ndarray, values: np.ndarray, fill: int) -> np.ndarray:
+    """A per-triangle int array (of the set slot_triangle indexes) laid out by packet slot,
+    `fill` in the padding slots (which are never hit: their triangles have no area)."""
+    values = np.asarray(values, np.int32)
+    if values.size == 0:
+        return np.full(slot_triangle.shape, fill, np.int32)
+    return np.where(slot_triangle >= 0, values[np.maximum(slot_triangle, 0)], fill).astype(np.int32)
+
+
+def build_emitter_bvh(triangles: np.ndarray, tri_light: np.ndarray, bvh: BVH):
+    """A wide BVH over the emitting triangles only, cut out of the scene's `bvh`
+    (prune_bvh), and each of its slots' light (-1 for padding): the direct integrator's BSDF
+    rays look for the nearest emitter in it first, and test the full scene for occlusion only
+    up to that emitter, which most rays never reach."""
+    tri_light = np.asarray(tri_light)
+    binary, kept = prune_bvh(bvh, triangles, tri_light >= 0)
     wide = build_wide_bvh(binary, triangles, kept)
-    slot = wide.slot_triangle
-    light = np.where(slot >= 0, np.asarray(tri_light)[kept[np.maximum(slot, 0)]]
-                     if kept.size else -1, -1).astype(np.int32)
-    return wide, light
+    return wide, slot_values(wide.slot_triangle, tri_light[kept], -1)
 
 
 def packets_of_node(count):
