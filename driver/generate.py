@@ -4,6 +4,19 @@ A floor with a few boxes under N small square area lights, facing down with a ra
 their powers log-uniform over `decades`; a share of them is enclosed in a closed box (every
 shape occludes from both sides), so their light never leaves it: what an unoccluded-power or
 unoccluded-contribution estimator spends on them is wasted.
+
+Two layouts of the lights (`layout`):
+- "volume": scattered through the volume y in [0.6, 2.5] above the floor, tilted by up to 30
+  degrees, the camera above and behind them, so camera rays and shadow rays cross the cloud
+  of lights: a ray's traversal visits more BVH nodes as N grows, whatever the estimator;
+- "ceiling": a hall lit by fixtures, in a thin layer (centres 0.1 deep) just under a ceiling at
+  y = 3, tilted by up to 10 degrees, the camera under the layer looking down at the floor and
+  boxes (every pixel sees the floor or a box), so rays meet light geometry only where a shadow
+  ray ends on its light, having crossed at most the bottom of the layer. The lights must fit
+  under the ceiling: their total area at most its area, (2 extent)^2 (with side 0.05, up to
+  25,600 lights); beyond, give `total_light_area`, which is what this layout is meant for.
+Both layouts draw the same random numbers in the same order, so for one seed the lights have
+the same x, z, powers, tints and enclosures; only their heights and tilts differ.
 """
 
 from __future__ import annotations
@@ -14,6 +27,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import ManylightsError
+
+LAYOUTS = ("volume", "ceiling")
+CEILING_HEIGHT = 3.0      # the ceiling layout's ceiling plane, y
+CEILING_LAYER = 0.1       # depth of the layer of light centres under it
+CEILING_GAP = 0.01        # clearance between the ceiling and the highest point of a light or box
+CEILING_TILT = 10.0       # the ceiling layout's largest tilt from straight down, degrees
+VOLUME_HEIGHTS = (0.6, 2.5)
+VOLUME_TILT = 30.0
 
 
 @dataclass(frozen=True)
@@ -31,6 +52,7 @@ class ManyLightsSpec:
     # same total area (and, as always, the same total power) whatever N, so that the density
     # of light geometry in the scene does not grow with N (scaling benchmarks).
     total_light_area: float | None = None
+    layout: str = "volume"        # "volume" or "ceiling" (see the module docstring)
 
     @property
     def side(self) -> float:
@@ -52,7 +74,30 @@ class ManyLightsSpec:
             raise ManylightsError(f"light size must be in (0, {self.extent}) (got {self.side})")
         if not 0 <= self.occluded <= 1:
             raise ManylightsError(f"occluded share must be in 0..1 (got {self.occluded})")
+        if self.layout not in LAYOUTS:
+            raise ManylightsError(
+                f"layout must be one of {', '.join(LAYOUTS)} (got {self.layout!r})")
+        ceiling_area = (2 * self.extent) ** 2
+        if self.layout == "ceiling" and self.lights * self.side ** 2 > ceiling_area:
+            raise ManylightsError(
+                f"ceiling layout: {self.lights} lights of side {self.side:g} (area "
+                f"{self.lights * self.side ** 2:g}) do not fit under the ceiling (area "
+                f"{ceiling_area:g}); give a total light area")
         return self
+
+    def light_heights(self) -> tuple[float, float]:
+        """The range of the lights' centres' y. Under the ceiling, the layer sits low enough
+        that no light corner (at most half * sqrt(2) * sin(tilt) above its centre) nor
+        enclosing box (1.5 half above it) reaches the ceiling."""
+        if self.layout == "volume":
+            return VOLUME_HEIGHTS
+        top = CEILING_HEIGHT - CEILING_GAP - 0.75 * self.side
+        return top - CEILING_LAYER, top
+
+    @property
+    def max_tilt(self) -> float:
+        """The largest angle, in degrees, between a light's normal and straight down."""
+        return VOLUME_TILT if self.layout == "volume" else CEILING_TILT
 
 
 def _matrix(m: np.ndarray) -> str:
@@ -71,10 +116,10 @@ def many_lights_xml(spec: ManyLightsSpec) -> str:
     spec.validate()
     rng = np.random.default_rng(spec.seed)
     n, e = spec.lights, spec.extent
-    centres = np.column_stack([rng.uniform(-e, e, n), rng.uniform(0.6, 2.5, n),
+    centres = np.column_stack([rng.uniform(-e, e, n), rng.uniform(*spec.light_heights(), n),
                                rng.uniform(-e, e, n)])
-    # Facing down, tilted by up to 30 degrees.
-    tilt = np.radians(rng.uniform(0, 30, n))
+    # Facing down, tilted by up to max_tilt.
+    tilt = np.radians(rng.uniform(0, spec.max_tilt, n))
     azim = rng.uniform(0, 2 * math.pi, n)
     normals = np.column_stack([np.sin(tilt) * np.cos(azim), -np.cos(tilt),
                                np.sin(tilt) * np.sin(azim)])
@@ -86,17 +131,23 @@ def many_lights_xml(spec: ManyLightsSpec) -> str:
     radiance = scale[:, None] * tint
     occluded = rng.random(n) < spec.occluded
     half = spec.side / 2
+    if spec.layout == "volume":   # above and behind the cloud of lights
+        layout_note = ""
+        eye, target = f"0 {e * 1.1:.6g} {e * 1.9:.6g}", "0 0.3 0"
+    else:   # under the layer, pitched down ~35 degrees so that the frame (4:3) is all floor
+        layout_note = f", under a ceiling at y {CEILING_HEIGHT:g}"
+        eye, target = f"0 2.2 {e:.6g}", f"0 0 {e * 0.2:.6g}"
 
     out = ['<scene version="3.0.0">',
            f'  <!-- manylights generate: {n} lights, {spec.decades:g} decades of power, '
-           f'size {spec.side:g}, {occluded.sum()} enclosed (seed {spec.seed}) -->',
+           f'size {spec.side:g}, {occluded.sum()} enclosed (seed {spec.seed}){layout_note} -->',
            '  <default name="hide_emitters" value="false"/>',
            '  <integrator type="direct"><boolean name="hide_emitters" value="$hide_emitters"/></integrator>',
            '  <sensor type="perspective">',
            '    <float name="fov" value="55"/>',
            '    <string name="fov_axis" value="x"/>',
-           f'    <transform name="to_world"><lookat origin="0 {e * 1.1:.6g} {e * 1.9:.6g}" '
-           f'target="0 0.3 0" up="0 1 0"/></transform>',
+           f'    <transform name="to_world"><lookat origin="{eye}" '
+           f'target="{target}" up="0 1 0"/></transform>',
            f'    <sampler type="independent"><integer name="sample_count" value="{spec.spp}"/></sampler>',
            f'    <film type="hdrfilm"><integer name="width" value="{spec.width}"/>'
            f'<integer name="height" value="{spec.height}"/><rfilter type="box"/></film>',
@@ -106,6 +157,10 @@ def many_lights_xml(spec: ManyLightsSpec) -> str:
            '  <bsdf type="diffuse" id="black"><rgb name="reflectance" value="0 0 0"/></bsdf>',
            f'  <shape type="rectangle"><transform name="to_world"><rotate x="1" angle="-90"/>'
            f'<scale value="{e * 1.5:.6g}"/></transform><ref id="floor"/></shape>']
+    if spec.layout == "ceiling":   # the floor's material, facing down, lit only by bounces
+        out.append(f'  <shape type="rectangle"><transform name="to_world"><rotate x="1" angle="90"/>'
+                   f'<scale value="{e * 1.5:.6g}"/><translate y="{CEILING_HEIGHT:g}"/></transform>'
+                   f'<ref id="floor"/></shape>')
     for cx, cz, s in ((-1.2, 0.4, 0.5), (1.0, -0.8, 0.35), (0.2, 1.5, 0.25)):
         out.append(f'  <shape type="cube"><transform name="to_world"><scale value="{s}"/>'
                    f'<translate x="{cx}" y="{s}" z="{cz}"/></transform><ref id="box"/></shape>')
@@ -131,6 +186,12 @@ def add_command(subparsers) -> None:
     g.add_argument("-n", "--lights", type=int, default=1000, help="number of lights (1..10^6)")
     g.add_argument("--decades", type=float, default=4.0, help="spread of light powers")
     g.add_argument("--light-size", type=float, default=0.05, help="side of each square light")
+    g.add_argument("--total-light-area", type=float, default=None,
+                   help="the lights' total area, the side then sqrt(area / N) instead of "
+                        "--light-size (the same area at every N)")
+    g.add_argument("--layout", choices=LAYOUTS, default="volume",
+                   help="volume: lights scattered above the floor, the camera above them; "
+                        "ceiling: a thin layer under a ceiling, the camera below it")
     g.add_argument("--occluded", type=float, default=0.0,
                    help="share of lights enclosed in a box (0..1)")
     g.add_argument("--seed", type=int, default=0)
@@ -143,8 +204,10 @@ def add_command(subparsers) -> None:
 
 def cmd_generate(args) -> int:
     from .output import atomic_path
-    spec = ManyLightsSpec(args.lights, args.decades, args.light_size, args.occluded, args.seed,
-                          args.width, args.height, args.spp)
+    spec = ManyLightsSpec(lights=args.lights, decades=args.decades, light_size=args.light_size,
+                          occluded=args.occluded, seed=args.seed, width=args.width,
+                          height=args.height, spp=args.spp,
+                          total_light_area=args.total_light_area, layout=args.layout)
     text = many_lights_xml(spec)
     with atomic_path(args.output) as tmp:
         with open(tmp, "w", encoding="utf-8") as f:
