@@ -4,7 +4,11 @@
  *   sample order, whatever the pass size (regions, clusters, resumed renders);
  * - render_pass_sums (devices with doubles) adds each sample, in sample order, to the pixel's
  *   float64 sums kept on the device between passes: the very additions the host would make, so
- *   the image is the same bit for bit, without 12 bytes a sample to copy and add on the host. */
+ *   the image is the same bit for bit, without 12 bytes a sample to copy and add on the host.
+ * A pass covers samples sample0 .. sample0 + num_samples - 1 of every item; with item_range
+ * (uint2 per item, NULL for none) item i's samples are counted from its own first sample
+ * item_range[i].x and stop before item_range[i].y, so that one launch serves pixels whose
+ * sample counts differ (the later rounds of a refined selective render). */
 
 /* The parameters both kernels share, and the Scene they make of them. */
 #define RENDER_PASS_PARAMS                                                                    \
@@ -16,7 +20,8 @@
     global const TrianglePacket *emitter_packets, global const WideBVHNode *emitter_nodes,   \
     global const int *emitter_light, int num_triangles, int num_lights,                      \
     int num_emitter_triangles, global const Camera *camera, global const uint *pixels,       \
-    uint item0, uint num_items, uint num_pixels, uint seed, uint sample0, uint num_samples
+    uint item0, uint num_items, uint num_pixels, uint seed, uint sample0, uint num_samples,  \
+    global const uint2 *item_range
 
 #define RENDER_PASS_SCENE(s, gid)                                                             \
     Scene s;                                                                                  \
@@ -54,6 +59,18 @@ ALWAYS_INLINE float3 render_sample(const Scene *s, global const Camera *camera, 
     return radiance(s, ray, &rng, counters);
 }
 
+/* Item i's samples in this pass: first .. end - 1 (none when end <= first); k counts from
+ * first, which places a sample in render_pass's output. */
+ALWAYS_INLINE uint2 pass_samples(global const uint2 *item_range, uint i, uint sample0,
+                                 uint num_samples)
+{
+    if (!item_range)
+        return (uint2)(sample0, sample0 + num_samples);
+    uint2 r = item_range[i];
+    uint first = r.x + sample0;
+    return (uint2)(first, first < r.y ? min(first + num_samples, r.y) : first);
+}
+
 ALWAYS_INLINE void store_counters(global uint *counters_out, uint i, Counters c)
 {
     counters_out[COUNTERS_PER_ITEM * i] = c.shadow_rays;
@@ -70,8 +87,9 @@ kernel void render_pass(RENDER_PASS_PARAMS, global float *out, global uint *coun
     RENDER_PASS_SCENE(s, gid);
     uint pixel = pixels[i];
     Counters counters = {0u, 0u, 0u};
-    for (uint k = 0u; k < num_samples; ++k)
-        vstore3(render_sample(&s, camera, seed, pixel, sample0 + k, &counters),
+    uint2 range = pass_samples(item_range, i, sample0, num_samples);
+    for (uint k = 0u; k < range.y - range.x; ++k)
+        vstore3(render_sample(&s, camera, seed, pixel, range.x + k, &counters),
                 (size_t)k * num_pixels + i, out);
     store_counters(counters_out, i, counters);
 }
@@ -101,8 +119,9 @@ kernel void render_pass_sums(RENDER_PASS_PARAMS, global double *sum, global doub
     double q0 = sum_sq[3 * j], q1 = sum_sq[3 * j + 1], q2 = sum_sq[3 * j + 2];
     ulong n = count[j];
     uint bad = 0u;
-    for (uint k = 0u; k < num_samples; ++k) {
-        float3 L = render_sample(&s, camera, seed, pixel, sample0 + k, &counters);
+    uint2 range = pass_samples(item_range, i, sample0, num_samples);
+    for (uint k = range.x; k < range.y; ++k) {
+        float3 L = render_sample(&s, camera, seed, pixel, k, &counters);
         if (!(isfinite(L.x) && isfinite(L.y) && isfinite(L.z))) {
             ++bad;
             continue;

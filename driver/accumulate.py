@@ -22,12 +22,21 @@ class Accumulator:
     def num_pixels(self) -> int:
         return self.sum.shape[0]
 
-    def add(self, samples: np.ndarray, pixels: np.ndarray | None = None) -> None:
-        """samples: (k, P, C) float32, sample-major; pixels: (P,) indices (None: all)."""
-        for s in samples:
+    def add(self, samples: np.ndarray, pixels: np.ndarray | None = None,
+            counts: np.ndarray | None = None) -> None:
+        """samples: (k, P, C) float32, sample-major; pixels: (P,) indices (None: all);
+        counts: (P,) how many of its k samples each pixel has (None: all k; the rest of its
+        slots are not samples)."""
+        for k, s in enumerate(samples):
             s = s.astype(np.float64)
             ok = np.isfinite(s).all(axis=1)
-            if not ok.all():
+            if counts is not None:
+                here = counts > k
+                self.nonfinite += int((~ok & here).sum())
+                ok &= here
+                if not ok.all():
+                    s = np.where(ok[:, None], s, 0.0)
+            elif not ok.all():
                 self.nonfinite += int((~ok).sum())
                 s = np.where(ok[:, None], s, 0.0)
             if pixels is None:

@@ -165,3 +165,35 @@ def allocate(size: dict[int, int], relvar: dict[int, float], cost: dict[int, flo
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if spent(alloc(mid)) <= samples_left else (lo, mid)
     return alloc(lo), True
+
+
+def allocate_levels(level: np.ndarray, relvar: np.ndarray, cost: np.ndarray,
+                    counts: np.ndarray, samples_left: float) -> np.ndarray:
+    """A refinement round's sample counts: pixels grouped by `level` (small ints), each
+    pixel with its per-sample relative variance a_i, seconds per sample c_i and samples so
+    far n_i. A level whose pixels share one count n minimises sum a_i / n + lambda n sum c_i
+    at n proportional to sqrt(sum a_i / sum c_i); a pixel never loses samples, so pixel i
+    gets max(n_i, round(k root_level)), with k the largest for which the new samples,
+    sum of (target - n_i), fit in `samples_left`. Returns the targets (int64)."""
+    level = np.asarray(level)
+    counts = np.asarray(counts, np.int64)
+    ids, inverse = np.unique(level, return_inverse=True)
+    a = np.bincount(inverse, np.maximum(np.asarray(relvar, np.float64), 0.0), len(ids))
+    c = np.bincount(inverse, np.asarray(cost, np.float64), len(ids))
+    root = np.where(c > 0, np.sqrt(a / np.where(c > 0, c, 1.0)), 0.0)[inverse]
+
+    def targets(k):
+        return np.maximum(counts, np.rint(k * root).astype(np.int64))
+
+    def spent(k):
+        return int((targets(k) - counts).sum())
+
+    if samples_left <= 0 or not counts.size or root.max() == 0.0:
+        return counts.copy()
+    lo, hi = 0.0, 1.0
+    while spent(hi) <= samples_left and hi < 1e12:
+        lo, hi = hi, hi * 2
+    for _ in range(64):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if spent(mid) <= samples_left else (lo, mid)
+    return targets(lo)

@@ -8,6 +8,7 @@ types, estimators, integrators) is left out by -D flags. A program is cached per
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import re
 from dataclasses import dataclass
@@ -27,8 +28,10 @@ COMMON_HEAD = ["types.cl", "rng.cl", "geometry.cl", "bvh.cl", "camera.cl", "ligh
                "estimator.cl", "nee.cl"]
 
 
+@functools.lru_cache(maxsize=None)
 def cl_source(name: str) -> str:
-    """The text of cl/<name>, read from the installed package (editable or wheel alike)."""
+    """The text of cl/<name>, read from the installed package (editable or wheel alike),
+    once per process: every program's cache key hashes its whole source."""
     return resources.files("manylights.cl").joinpath(name).read_text(encoding="utf-8")
 
 

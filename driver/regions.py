@@ -44,6 +44,9 @@ MAX_DIRECT_GREY = 63
 # The constant of the relMSE denominator (DESIGN.md, "Measuring"), shared by the error
 # estimate that drives variance maps and adaptive sampling.
 REL_EPSILON = 1e-2
+# A variance map's allocation rounds (VarianceMap.rounds): each round is one more set of
+# launches and one more estimate of the image's variance.
+MAX_ROUNDS = 8
 
 # A region's estimator (or spp) chosen by the plan from a pilot: see VarianceMap.
 AUTO = "auto"
@@ -133,13 +136,22 @@ class VarianceMap:
     pixel in every `trial_stride` x `trial_stride` block (the trial); an auto region takes
     the candidate with the lowest relative variance x seconds per sample on its trial
     pixels. The pilot's estimator: `estimator` if set, else the trial's best over the whole
-    image, else the plan's default."""
+    image, else the plan's default.
+
+    `rounds`: the budget of the regions whose spp is "auto" is spent in this many rounds, an
+    equal share of what the pilot left each. After each round but the last, every pixel's
+    relative variance is estimated again from all its samples (which a pilot of a few samples
+    per pixel estimates poorly), and the next round's samples go to the pixels of each
+    quantile of that estimate (smoothed with a radius one less than `smooth`, as each pixel
+    now has more samples of its own, but at least 1 if `smooth` is) as sqrt(a / c). A pixel
+    keeps its region and estimator: only its sample count changes."""
     pilot_spp: int = 8
     estimator: str | None = None
     quantiles: tuple[float, ...] = (0.5, 0.9)
     smooth: int = 1
     estimators: tuple = ()
     trial_stride: int = 4
+    rounds: int = 1
 
     def __post_init__(self):
         # Candidates as sorted (key, value) tuples: hashable, and equal when equal as dicts.
@@ -151,6 +163,11 @@ class VarianceMap:
     @property
     def num_regions(self) -> int:
         return len(self.quantiles) + 1
+
+    @property
+    def refine_smooth(self) -> int:
+        """The smoothing radius of the rounds after the first."""
+        return max(self.smooth - 1, min(self.smooth, 1))
 
     def candidates(self, base: RenderOptions) -> list[tuple[dict, RenderOptions]]:
         """Each candidate as (its keys, RenderOptions over `base`), in order, a candidate
@@ -278,6 +295,9 @@ class Plan:
                     RenderOptions(estimator=m.estimator).validate()
                 except ManylightsError as e:
                     raise self.error("map.variance.estimator", str(e)) from None
+            if not _is_int(m.rounds) or not 1 <= m.rounds <= MAX_ROUNDS:
+                raise self.error("map.variance.rounds",
+                                 f"rounds must be in 1..{MAX_ROUNDS} (got {m.rounds})")
             if not _is_int(m.trial_stride) or not 1 <= m.trial_stride <= 64:
                 raise self.error("map.variance.trial_stride",
                                  "the trial stride is an integer in 1..64 pixels")
@@ -528,7 +548,7 @@ _MAP_KEYS = {"mask", "ids", "shape", "background", "units", "variance"}
 _SHAPE_KEYS = {"rect": {"type", "min", "max", "id", "units"},
                "disc": {"type", "center", "radii", "ids", "units"}}
 _VARIANCE_KEYS = {"pilot_spp", "estimator", "quantiles", "smooth", "estimators",
-                  "trial_stride"}
+                  "trial_stride", "rounds"}
 
 
 class _File:
@@ -656,6 +676,8 @@ def _map(f: _File, m: dict, folder: Path):
         args["estimator"] = v["estimator"]
     if "trial_stride" in v:
         args["trial_stride"] = f.number(v["trial_stride"], "map.variance.trial_stride", True)
+    if "rounds" in v:
+        args["rounds"] = f.number(v["rounds"], "map.variance.rounds", True)
     if "estimators" in v:
         cands = v["estimators"]
         if not isinstance(cands, list) or not cands:

@@ -113,6 +113,17 @@ class DeviceScene:
         self._dummy = _upload(ctx, np.zeros(1, np.int32))
         self.structure_seconds = {}
         self._built = set()
+        self._renderers: dict = {}
+
+    def renderer(self, options: "RenderOptions") -> "Renderer":
+        """The Renderer of `options` on this scene, made on first use and kept: the regions
+        and rounds of selective renders, and repeated renders, reuse its program, kernels
+        and buffers."""
+        options = options.validate()
+        r = self._renderers.get(options)
+        if r is None:
+            r = self._renderers[options] = Renderer(self.scene, options, device_scene=self)
+        return r
 
     def structure(self, name: str):
         """The buffer of light structure `name` ('alias', 'tree', 'tree_trails'), built on
@@ -216,7 +227,19 @@ class Renderer:
         self._pixel_buffers[key] = buf  # most recent last
         return buf, pixels.shape[0]
 
-    def _scene_args(self, pix_buf, item0, items, n, seed, sample0, count):
+    def _ranges_buffer(self, ranges: np.ndarray | None, n: int):
+        """The device copy of per-item sample ranges ((n, 2) uint32: first sample, end), or
+        None (a NULL argument: every item renders the pass's samples)."""
+        import pyopencl as cl
+        if ranges is None:
+            return None
+        ranges = np.ascontiguousarray(ranges, np.uint32)
+        if ranges.shape != (n, 2):
+            raise ValueError(f"ranges must be (pixels, 2), got {ranges.shape}")
+        return cl.Buffer(self.ctx, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR,
+                         hostbuf=ranges)
+
+    def _scene_args(self, pix_buf, item0, items, n, seed, sample0, count, ranges_buf=None):
         b = self.buffers
         return (b["tri_packets"], b["tri_material"], b["tri_light"], b["nodes"], b["materials"],
                 b["lights"], b["alias"], b["tree"], b["tree_trails"], b["cdf_scratch"],
@@ -224,7 +247,7 @@ class Renderer:
                 np.int32(self.scene.num_triangles), np.int32(len(self.scene.lights)),
                 np.int32(self.num_emitter_triangles),
                 b["camera"], pix_buf, np.uint32(item0), np.uint32(items), np.uint32(n),
-                np.uint32(seed), np.uint32(sample0), np.uint32(count))
+                np.uint32(seed), np.uint32(sample0), np.uint32(count), ranges_buf)
 
     def _check_pass(self, seed, sample0, count):
         if count < 1:
@@ -246,24 +269,35 @@ class Renderer:
 
     @device_memory_errors("rendering a pass")
     def run_pass(self, seed: int, sample0: int, count: int,
-                 pixels: np.ndarray | None = None) -> PassResult:
-        """Samples sample0 .. sample0 + count - 1 of each pixel in `pixels` (default: all)."""
+                 pixels: np.ndarray | None = None, ranges: np.ndarray | None = None
+                 ) -> PassResult:
+        """Samples sample0 .. sample0 + count - 1 of each pixel in `pixels` (default: all).
+        With `ranges` ((pixels, 2): first, end), pixel i's samples first_i + sample0 ..,
+        those before end_i (pass_counts); its slots past them in `samples` are zeros."""
         import pyopencl as cl
         self._check_pass(seed, sample0, count)
         pix_buf, n = self._pixels_buffer(pixels)
+        ranges_buf = self._ranges_buffer(ranges, n)
         check_pass_fits(count, n, self.ctx, per_pixel_bytes=4 * len(COUNTERS))
-        out = np.empty((count, n, 3), np.float32)
         counters = np.empty((n, len(COUNTERS)), np.uint32)
-        out_buf = cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY, out.nbytes)
+        if ranges_buf is None:
+            out = np.empty((count, n, 3), np.float32)
+            out_buf = cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY, out.nbytes)
+        else:
+            # The slots a ranged item does not render read back as zeros, not stale memory.
+            out = np.zeros((count, n, 3), np.float32)
+            out_buf = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE | cl.mem_flags.COPY_HOST_PTR,
+                                hostbuf=out)
         counters_buf = cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY, counters.nbytes)
         events = self._launch(self.kernel, n, lambda item0, items: self._scene_args(
-            pix_buf, item0, items, n, seed, sample0, count) + (out_buf, counters_buf))
+            pix_buf, item0, items, n, seed, sample0, count, ranges_buf) + (out_buf, counters_buf))
         cl.enqueue_copy(self.queue, out, out_buf, wait_for=events)
         return self._pass_result(events, counters, counters_buf, out)
 
     @device_memory_errors("rendering a pass")
     def run_pass_sums(self, sums: "DeviceSums", seed: int, sample0: int, count: int,
-                      pixels: np.ndarray | None = None, by_item: bool = False) -> PassResult:
+                      pixels: np.ndarray | None = None, by_item: bool = False,
+                      ranges: np.ndarray | None = None) -> PassResult:
         """As run_pass, the samples added to the device's sums instead (render_pass_sums), at
         each pixel's index or, `by_item`, at its place in `pixels` (sums of len(pixels));
         pixels default to all, in scanline order (Morton order measured no faster here). The
@@ -272,11 +306,12 @@ class Renderer:
         import pyopencl as cl
         self._check_pass(seed, sample0, count)
         pix_buf, n = self._pixels_buffer(pixels)
+        ranges_buf = self._ranges_buffer(ranges, n)
         counters = np.empty((n, len(COUNTERS)), np.uint32)
         nonfinite = np.empty(n, np.uint32)
         counters_buf = cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY, counters.nbytes)
         events = self._launch(self.sums_kernel, n, lambda item0, items: self._scene_args(
-            pix_buf, item0, items, n, seed, sample0, count) + (
+            pix_buf, item0, items, n, seed, sample0, count, ranges_buf) + (
             sums.sum, sums.sum_sq, sums.count, sums.nonfinite, counters_buf, np.uint32(by_item)))
         cl.enqueue_copy(self.queue, nonfinite, sums.nonfinite, wait_for=events)
         res = self._pass_result(events, counters, counters_buf, np.zeros((0, n, 3), np.float32))
@@ -292,6 +327,13 @@ class Renderer:
         totals = counters.sum(axis=0, dtype=np.int64)
         return PassResult(samples, int(totals[0]), kernel_seconds,
                           {name: int(v) for name, v in zip(COUNTERS[1:], totals[1:])})
+
+
+def pass_counts(ranges: np.ndarray, sample0: int, count: int) -> np.ndarray:
+    """Samples each item of a pass with per-item `ranges` renders (cl/render.cl's
+    pass_samples): those of first + sample0 .. first + sample0 + count - 1 before end."""
+    first = ranges[:, 0].astype(np.int64) + sample0
+    return np.clip(ranges[:, 1].astype(np.int64) - first, 0, count)
 
 
 class DeviceSums:

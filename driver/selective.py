@@ -29,11 +29,11 @@ from .errors import ManylightsError
 from .kernels import render_program_spec, resolve_integrator
 from .options import RenderOptions
 from .progress import Progress
-from .allocation import (Trial, allocate, choose_estimators, option_label, tile_order,
-                         trial_pixels)
+from .allocation import (Trial, allocate, allocate_levels, choose_estimators, option_label,
+                         tile_order, trial_pixels)
 from .regions import (AUTO, OPTION_KEYS, MaskMap, Plan, ShapesMap, VarianceMap, box_filter, id_dtype,
                       load_plan, max_filter, relative_variance, variance_map)
-from .render import DeviceScene, DeviceSums, Renderer, RenderResult
+from .render import DeviceScene, DeviceSums, Renderer, RenderResult, pass_counts
 from .scene import Scene
 
 
@@ -55,7 +55,7 @@ class _Renderers:
     def get(self, options: RenderOptions) -> Renderer:
         r = self.by_options.get(options)
         if r is None:
-            r = self.by_options[options] = Renderer(self.scene, options, device_scene=self.ds)
+            r = self.by_options[options] = self.ds.renderer(options)
         return r
 
     def record(self, options: RenderOptions) -> dict:
@@ -76,12 +76,29 @@ class _Job:
     seed: int
     pass_size: int
     done: int = 0
+    # Samples the pixels had when the job was made (kept from the pilot or an earlier round).
+    start: int = 0
     # Where the pixels' samples go in the accumulator (None: at the pixel indices).
     slots: np.ndarray | None = None
+    # Per pixel (first sample, end): pixels whose counts differ in one job, `done` and `spp`
+    # then counting from each pixel's first sample (Renderer.run_pass's ranges).
+    ranges: np.ndarray | None = None
     passes: int = 0
     kernel_seconds: float = 0.0
     seconds: float = 0.0
     shadow_rays: int = 0
+
+    def pass_samples(self, count: int) -> int:
+        """Samples a pass of `count` from `done` renders."""
+        if self.ranges is None:
+            return count * len(self.pixels)
+        return int(pass_counts(self.ranges, self.done, count).sum())
+
+    def rendered(self) -> int:
+        """Samples rendered by the job so far (kept ones not counted)."""
+        if self.ranges is None:
+            return (self.done - self.start) * len(self.pixels)
+        return int(pass_counts(self.ranges, 0, self.done).sum())
 
 
 def _as_options(options: RenderOptions | str | None) -> RenderOptions:
@@ -103,18 +120,20 @@ def _run(job: _Job, count: int, local: Accumulator, sums: DeviceSums | None) -> 
     `sums`, their copy on the device (indexed by place in the list, read back into `local`
     by _render_jobs), where the device has doubles, else through the host."""
     t0 = time.perf_counter()
+    rendered = job.pass_samples(count)
     if sums is not None:
         res = job.renderer.run_pass_sums(sums, job.seed, job.done, count, job.pixels,
-                                         by_item=True)
+                                         by_item=True, ranges=job.ranges)
     else:
-        res = job.renderer.run_pass(job.seed, job.done, count, job.pixels)
-        local.add(res.samples)
+        res = job.renderer.run_pass(job.seed, job.done, count, job.pixels, ranges=job.ranges)
+        local.add(res.samples, counts=None if job.ranges is None else
+                  pass_counts(job.ranges, job.done, count))
     job.seconds += time.perf_counter() - t0
     job.kernel_seconds += res.kernel_seconds
     job.shadow_rays += res.shadow_rays
     job.done += count
     job.passes += 1
-    return count * len(job.pixels)
+    return rendered
 
 
 _FIELDS = ("sum", "sum_sq", "count")
@@ -128,7 +147,13 @@ def _render_jobs(jobs, acc: Accumulator, bar: Progress, wall0: float,
     Each job accumulates in accumulators of its own, in the order of its pixel list, moved
     out of `acc` at the start and back at the end: adding a pass to a scattered pixel list
     in place costs about 5 times a contiguous add (numpy's fancy indexing), which is a third
-    of a sample's device time. The sums are the same float64 additions in the same order."""
+    of a sample's device time. The sums are the same float64 additions in the same order.
+    Where the device keeps the sums (every job's renderer has render_pass_sums and the jobs'
+    pixels are the accumulator's own indices), one copy of `acc` on the device serves all
+    the jobs, indexed by pixel: uploaded once and read back once, whatever the number of
+    jobs (a refined plan has dozens)."""
+    if jobs and all(j.renderer.sums_kernel is not None and j.slots is None for j in jobs):
+        return _render_jobs_on_device(jobs, acc, bar, wall0, should_stop, bar_offset)
     index = [j.pixels if j.slots is None else j.slots for j in jobs]
     local = []
     for i in index:
@@ -159,6 +184,37 @@ def _render_jobs(jobs, acc: Accumulator, bar: Progress, wall0: float,
         for name in _FIELDS:
             getattr(acc, name)[i] = getattr(a, name)
         acc.nonfinite += a.nonfinite
+    return partial, done_samples
+
+
+def _next_job(jobs) -> int | None:
+    """The least advanced unfinished job (by share of its samples, then region id)."""
+    live = [k for k, j in enumerate(jobs) if j.done < j.spp]
+    return min(live, key=lambda k: (jobs[k].done / jobs[k].spp, jobs[k].rid)) if live else None
+
+
+def _render_jobs_on_device(jobs, acc: Accumulator, bar: Progress, wall0: float, should_stop,
+                           bar_offset: int) -> tuple[bool, int]:
+    """_render_jobs with the whole accumulator on the device (render_pass_sums by pixel)."""
+    sums = DeviceSums(jobs[0].renderer, acc)
+    done_samples, partial = 0, False
+    while (k := _next_job(jobs)) is not None:
+        j = jobs[k]
+        count = min(j.pass_size, j.spp - j.done)
+        t0 = time.perf_counter()
+        done_samples += j.pass_samples(count)
+        res = j.renderer.run_pass_sums(sums, j.seed, j.done, count, j.pixels, ranges=j.ranges)
+        j.seconds += time.perf_counter() - t0
+        j.kernel_seconds += res.kernel_seconds
+        j.shadow_rays += res.shadow_rays
+        j.done += count
+        j.passes += 1
+        shown = bar_offset + done_samples
+        bar.update(shown, shown / max(time.perf_counter() - wall0, 1e-9))
+        if should_stop is not None and should_stop() and any(x.done < x.spp for x in jobs):
+            partial = True
+            break
+    sums.read_back()
     return partial, done_samples
 
 
@@ -392,9 +448,11 @@ def _region_statistics(rid: int, o: RenderOptions, pixels: np.ndarray,
 
 
 def _budget(plan: Plan, opts: dict, groups: dict, pilot: _Pilot | None, default_spp: int,
-            done_samples: int, num_pixels: int):
+            done_samples: int, num_pixels: int, share: float = 1.0):
     """Per rendered region: spp, the pilot samples it keeps, its least spp; the statistics
-    that shared out the budget among the "auto" spp regions; a note if it did not fit."""
+    that shared out the budget among the "auto" spp regions; a note if it did not fit.
+    `share`: the part of the samples left after the pilot and the fixed-spp regions that the
+    "auto" regions spend now (the first of several rounds: VarianceMap.rounds)."""
     spp_of, reused, floors = {}, {}, {}
     for rid, r in plan.regions.items():
         if r.constant:
@@ -416,7 +474,7 @@ def _budget(plan: Plan, opts: dict, groups: dict, pilot: _Pilot | None, default_
         n_auto, fits = allocate({rid: len(groups[rid]) for rid in auto},
                                 {rid: a for rid, (a, _) in stats.items()},
                                 {rid: c for rid, (_, c) in stats.items()},
-                                floors, reused, plan.budget * num_pixels - fixed)
+                                floors, reused, (plan.budget * num_pixels - fixed) * share)
         if not fits:
             note = f"budget {plan.budget} is below what the pilot and the fixed regions take"
         spp_of.update(n_auto)
@@ -473,6 +531,11 @@ def render_selective(scene: Scene, plan: Plan | str | os.PathLike, seed: int = 0
         choices = _choose_auto_estimators(plan, pilot, opts, spp_of)
         spp_of, reused, floors, stats, note = _budget(plan, opts, groups, pilot, default_spp,
                                                       done_samples, num_pixels)
+        rounds = plan.map.rounds
+        if rounds > 1:
+            # The first round spends its share; the rest is spent by _refine.
+            spp_of, reused, floors, stats, _ = _budget(plan, opts, groups, pilot, default_spp,
+                                                       done_samples, num_pixels, 1.0 / rounds)
         for rid, st in stats.items():
             choices.setdefault(rid, {}).update(relvar_per_sample=st[0],
                                                seconds_per_sample=st[1])
@@ -508,19 +571,33 @@ def render_selective(scene: Scene, plan: Plan | str | os.PathLike, seed: int = 0
         if reused[rid]:
             for name in ("sum", "sum_sq", "count"):
                 getattr(acc, name)[pixels] = getattr(pilot.acc, name)[pixels]
-            job.done = rec["reused_pilot_spp"] = reused[rid]
+            job.done = job.start = rec["reused_pilot_spp"] = reused[rid]
         jobs.append(job)
     if pilot is not None:
         acc.nonfinite += pilot.acc.nonfinite
 
     total = sum((j.spp - j.done) * len(j.pixels) for j in jobs)
-    bar = Progress(total, unit="samples", enabled=progress)
-    partial, _ = _render_jobs(jobs, acc, bar, time.perf_counter(), should_stop)
+    refine = pilot is not None and plan.map.rounds > 1 and bool(stats)
+    later = 0
+    if refine:
+        # What the later rounds may spend: the budget less what is spent or planned now.
+        later = max(0, int(plan.budget * num_pixels) - done_samples
+                    - sum((j.spp - j.start) * len(j.pixels) for j in jobs))
+    bar = Progress(total + later, unit="samples", enabled=progress)
+    bar0 = time.perf_counter()
+    partial, done = _render_jobs(jobs, acc, bar, bar0, should_stop)
+    refinement = []
+    if refine and not partial:
+        partial, refinement = _refine(plan, jobs, acc, stats, groups, w, h,
+                                      int(plan.budget * num_pixels), done_samples,
+                                      (bar, bar0, done), should_stop, pass_size)
     bar.close()
 
     mean = acc.mean()
     var = acc.variance_of_mean()
-    by_id = {j.rid: j for j in jobs}
+    by_id = {}
+    for j in jobs:
+        by_id.setdefault(j.rid, []).append(j)
     for rec in records:
         pixels = groups.get(rec["id"])
         if rec["kind"] == "constant":
@@ -528,12 +605,18 @@ def render_selective(scene: Scene, plan: Plan | str | os.PathLike, seed: int = 0
                 mean[pixels] = rec["color"]
                 var[pixels] = 0.0
             continue
-        j = by_id.get(rec["id"])
-        rec.update(spp=j.done if j else rec["spp_requested"],
-                   samples=int(acc.count[pixels].sum()) if j else 0,
-                   kernel_seconds=j.kernel_seconds if j else 0.0,
-                   seconds=j.seconds if j else 0.0,
-                   shadow_rays_traced=j.shadow_rays if j else 0, passes=j.passes if j else 0)
+        js = by_id.get(rec["id"], [])
+        counts = acc.count[pixels] if js else np.zeros(1, np.int64)
+        # spp: the region's first round (every pixel has at least that many samples, unless
+        # the render stopped early); the spread after the later rounds beside it.
+        rec.update(spp=js[0].done if js else rec["spp_requested"],
+                   spp_min=int(counts.min()), spp_max=int(counts.max()),
+                   mean_spp=float(counts.mean()),
+                   samples=int(acc.count[pixels].sum()) if js else 0,
+                   kernel_seconds=sum(j.kernel_seconds for j in js),
+                   seconds=sum(j.seconds for j in js),
+                   shadow_rays_traced=sum(j.shadow_rays for j in js),
+                   passes=sum(j.passes for j in js))
     wall = time.perf_counter() - wall0
     pilot_record = pilot.record if pilot else None
     meta = _metadata(scene, ds, list(renderers.by_options.values()), records, acc, seed, wall,
@@ -541,9 +624,10 @@ def render_selective(scene: Scene, plan: Plan | str | os.PathLike, seed: int = 0
                      budget=plan.budget, notes=[note] if note else [])
     if pass_size is not None:
         meta["pass_size"] = pass_size
+    if refinement:
+        meta["refinement"] = refinement
     # Samples rendered, as opposed to kept: the pilot's (and its trial's) once, in full.
-    meta["rendered_samples"] = done_samples + sum((j.done - reused[j.rid]) * len(j.pixels)
-                                                  for j in jobs)
+    meta["rendered_samples"] = done_samples + sum(j.rendered() for j in jobs)
     if pilot_record is not None:
         # The pilot's cost belongs to the whole image, not to a region.
         meta["kernel_seconds"] += pilot_record["kernel_seconds"]
@@ -551,6 +635,77 @@ def render_selective(scene: Scene, plan: Plan | str | os.PathLike, seed: int = 0
         meta["shadow_rays_per_second"] = meta["shadow_rays"] / wall if wall > 0 else 0.0
     return SelectiveResult(mean.reshape(h, w, 3), var.reshape(h, w, 3),
                            acc.count.reshape(h, w), meta, region=region_map, regions=records)
+
+
+def _refine(plan: Plan, jobs: list, acc: Accumulator, stats: dict, groups: dict, w: int,
+            h: int, budget_samples: int, done_samples: int, progress: tuple,
+            should_stop, pass_size: int | None) -> tuple[bool, list[dict]]:
+    """The rounds after the first of a variance map with rounds > 1 (VarianceMap.rounds):
+    each estimates every "auto"-spp pixel's per-sample relative variance a_i again from all
+    its samples, cuts the (smoothed) a_i / c_i at the map's quantiles into levels and gives
+    the levels' pixels new samples as sqrt(a / c) (allocation.allocate_levels). c_i: seconds
+    per sample of the pixel's region, measured on its first round where that rendered enough
+    samples, else the trial's. Jobs (appended to `jobs`) continue each pixel from its own
+    count, so a pixel is still bit for bit a full render's. (partial?, round records)"""
+    vm = plan.map
+    bar, bar0, bar_done = progress      # the render's bar, its start, what it shows
+    rids = sorted(rid for rid in stats if rid in groups)
+    first = {}
+    for j in jobs:
+        first.setdefault(j.rid, j)
+    pixels = np.concatenate([groups[rid] for rid in rids])
+    region_of = np.concatenate([np.full(len(groups[rid]), k) for k, rid in enumerate(rids)])
+    cost = np.empty(len(rids))
+    for k, rid in enumerate(rids):
+        j = first[rid]
+        rendered = (j.done - j.start) * len(j.pixels)
+        # A region's own measurement where it is worth one; else the trial's estimate.
+        cost[k] = j.kernel_seconds / rendered if rendered >= 4 * len(j.pixels) and \
+            j.kernel_seconds > 0 else stats[rid][1]
+    inside = np.zeros(h * w, bool)
+    inside[pixels] = True
+    records, partial = [], False
+    for r in range(2, vm.rounds + 1):
+        spent = done_samples + sum(j.rendered() for j in jobs)
+        # This round's share of what is left: an equal part for it and each round after it.
+        left = (budget_samples - spent) / (vm.rounds - r + 1)
+        counts = acc.count[pixels].astype(np.int64)
+        mean, var = acc.mean()[pixels], acc.variance_of_mean()[pixels]
+        relvar = relative_variance(mean, var) * counts
+        c = cost[region_of]
+        # Smoothed over the auto pixels only: the others' variance is not this allocation's.
+        key = np.zeros(h * w)
+        key[pixels] = relvar / c
+        weight = box_filter(inside.reshape(h, w).astype(np.float64), vm.refine_smooth)
+        smooth = box_filter(key.reshape(h, w), vm.refine_smooth) / np.maximum(weight, 1e-12)
+        smooth = smooth.ravel()[pixels]
+        cuts = np.quantile(smooth, list(vm.quantiles))
+        level = np.searchsorted(cuts, smooth, side="left")
+        target = allocate_levels(level, relvar, c, counts, left)
+        new = []
+        for k, rid in enumerate(rids):
+            sel = (region_of == k) & (target > counts)
+            if not sel.any():
+                continue
+            j0 = first[rid]
+            # One job per region: each pixel continues from its own count (ranges).
+            px = pixels[sel]     # still in tile order: groups' lists are
+            ranges = np.column_stack([counts[sel], target[sel]]).astype(np.uint32)
+            new.append(_Job(rid, j0.renderer, px, int((target[sel] - counts[sel]).max()),
+                            j0.seed, pass_size or j0.renderer.default_pass_size(len(px)),
+                            ranges=ranges))
+        partial, done = _render_jobs(new, acc, bar, bar0, should_stop, bar_offset=bar_done)
+        bar_done += done
+        jobs.extend(new)
+        records.append({"round": r, "samples": int(done), "jobs": len(new),
+                        "smooth": vm.refine_smooth, "thresholds": [float(t) for t in cuts],
+                        "level_spp": [float(target[level == lv].mean()) if (level == lv).any()
+                                      else 0.0 for lv in range(len(vm.quantiles) + 1)],
+                        "kernel_seconds": sum(j.kernel_seconds for j in new),
+                        "samples_offered": float(left)})
+        if partial:
+            break
+    return partial, records
 
 
 def _map_source(plan: Plan) -> str:

@@ -4,8 +4,8 @@ tile order, the choice of estimator per region and the sqrt(a / c) allocation.""
 import numpy as np
 import pytest
 
-from manylights.allocation import (MIN_TRIAL_PIXELS, Trial, allocate, choose_estimators,
-                                   option_label, tile_order, trial_pixels)
+from manylights.allocation import (MIN_TRIAL_PIXELS, Trial, allocate, allocate_levels,
+                                   choose_estimators, option_label, tile_order, trial_pixels)
 from manylights.options import RenderOptions
 
 
@@ -136,3 +136,24 @@ def test_allocate_degenerate_inputs_stay_finite(bad):
         c[1] = bad["cost"]
     n, fits = allocate(size, a, c, {0: 1, 1: 1}, {0: 0, 1: 0}, 200)
     assert fits and n[1] == 1 and n[0] > 1
+
+
+def test_allocate_levels_spends_the_samples_as_sqrt_a_over_c():
+    level = np.array([0, 0, 1, 1, 2, 2])
+    a = np.array([1.0, 1.0, 4.0, 4.0, 16.0, 16.0])
+    c = np.ones(6)
+    counts = np.array([4, 4, 4, 4, 4, 4])
+    t = allocate_levels(level, a, c, counts, 7 * 6 * 2 - 24)   # room for 14 per pixel...
+    assert (t - counts).sum() <= 7 * 12 - 24
+    # ...shared as 1 : 2 : 4 (sqrt of a), never below what a pixel has.
+    assert np.all(t >= counts) and t[0] == t[1] and t[2] == t[3] and t[4] == t[5]
+    assert abs(t[2] / t[0] - 2) < 0.35 and abs(t[4] / t[2] - 2) < 0.35
+    # A pixel already above its level's share keeps its samples and is not counted again.
+    counts2 = np.array([40, 4, 4, 4, 4, 4])
+    t2 = allocate_levels(level, a, c, counts2, 60)
+    assert t2[0] == 40 and (t2 - counts2).sum() <= 60
+    # Dearer samples get fewer: same a, cost 4x -> half the samples.
+    t3 = allocate_levels(np.array([0, 1]), np.array([1.0, 1.0]), np.array([1.0, 4.0]),
+                         np.array([1, 1]), 298)
+    assert abs(t3[0] / t3[1] - 2) < 0.05
+    assert np.array_equal(allocate_levels(level, a, c, counts, 0), counts)

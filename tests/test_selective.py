@@ -83,16 +83,31 @@ def test_every_pixel_equals_a_full_render_with_its_regions_options(scene, ds):
     assert res.metadata["programs"] == 3 and res.metadata["nonfinite_samples"] == 0
 
 
-def test_regions_through_the_host_equal_regions_on_the_device(scene, ds, monkeypatch):
-    """A device without doubles accumulates each region on the host: the same image."""
-    dev = render_selective(scene, three_regions(), seed=9, device_scene=ds, pass_size=3)
+def host_only_device_scene(scene, monkeypatch):
+    """A DeviceScene of its own (its renderers are made afresh) whose renderers act as on a
+    device without doubles: they accumulate on the host."""
     init = Renderer.__init__
 
     def host_only(self, *a, **k):
         init(self, *a, **k)
         self.sums_kernel = None
     monkeypatch.setattr(Renderer, "__init__", host_only)
-    host = render_selective(scene, three_regions(), seed=9, device_scene=ds, pass_size=3)
+    return DeviceScene(scene)
+
+
+def refined_plan(budget=24):
+    vm = VarianceMap(pilot_spp=4, quantiles=(0.5, 0.9), smooth=2, rounds=3,
+                     estimators=("power", "uniform"), trial_stride=2)
+    return Plan([Region(i, estimator="auto", spp="auto") for i in range(3)], map=vm,
+                budget=budget, defaults={"estimator": "power"})
+
+
+def test_regions_through_the_host_equal_regions_on_the_device(scene, ds, monkeypatch):
+    """A device without doubles accumulates each region on the host: the same image."""
+    dev = render_selective(scene, three_regions(), seed=9, device_scene=ds, pass_size=3)
+    hds = host_only_device_scene(scene, monkeypatch)
+    host = render_selective(scene, three_regions(), seed=9, device_scene=hds, pass_size=3)
+    assert hds._renderers and all(r.sums_kernel is None for r in hds._renderers.values())
     assert np.array_equal(dev.mean, host.mean) and np.array_equal(dev.samples, host.samples)
     assert np.array_equal(dev.variance, host.variance)
 
@@ -185,6 +200,41 @@ def test_auto_estimators_every_pixel_equals_a_full_render_with_the_chosen_option
     assert res.metadata["rendered_samples"] == rendered
     assert abs(rendered - 10 * W * H) <= 0.03 * 10 * W * H
     assert res.metadata["nonfinite_samples"] == 0
+
+
+@pytest.mark.parametrize("where", ["device", "host"])
+def test_rounds_refine_per_pixel_counts_and_keep_every_pixel_a_full_render(scene, ds, where,
+                                                                           monkeypatch):
+    """(The plan's decisions use measured seconds per sample, so two runs may differ in
+    their counts: each run is checked against full renders, on the device's sums and on
+    the host's, pass after pass of 3 samples.)"""
+    if where == "host":
+        rds = host_only_device_scene(scene, monkeypatch)
+    else:
+        rds = ds
+    res = render_selective(scene, refined_plan(), seed=6, device_scene=rds, pass_size=3)
+    assert all((r.sums_kernel is None) == (where == "host") for r in rds._renderers.values())
+    rounds = res.metadata["refinement"]
+    assert [r["round"] for r in rounds] == [2, 3] and all(r["samples"] > 0 for r in rounds)
+    assert all(r["smooth"] == 1 for r in rounds)
+    counts = res.samples
+    est = {r["id"]: r["estimator"] for r in res.regions}
+    # Later rounds give pixels of one region different counts; each pixel is still the same
+    # pixel of a full render with its region's estimator and its own count.
+    assert any(r["spp_min"] < r["spp_max"] for r in res.regions)
+    for rec in res.regions:
+        inside = res.region == rec["id"]
+        assert counts[inside].min() == rec["spp_min"] >= rec["spp"]   # never fewer
+        for n in np.unique(counts[inside]):
+            assert_pixels_equal(res, full(scene, ds, RenderOptions(est[rec["id"]]), int(n), 6),
+                                inside & (counts == n))
+    # The budget holds across rounds, every rendered sample counted once.
+    rendered = res.metadata["rendered_samples"]
+    assert rendered <= 24 * W * H and rendered >= 0.97 * 24 * W * H
+    assert res.metadata["samples"] == counts.sum()
+    # More samples where the first round's estimate of the error was higher.
+    first = [r["spp"] for r in sorted(res.regions, key=lambda r: r["id"])]
+    assert first[0] <= first[1] <= first[2]
 
 
 def test_adaptive_pixels_equal_full_renders_at_their_final_spp(scene, ds):
