@@ -28,7 +28,8 @@ and two sizes of the lights (--sizes):
   what grows is the cost of choosing a light. At N = 1,000 the two sizes are one scene.
 Every pair of a layout and a size is a variant of its own (`ceiling/constant-area`); all
 pairs of --layouts and --sizes run, or those named by --variants.
-Time per sample is kernel seconds / samples, the median of --repeats renders; relMSE is
+Time per sample is kernel seconds / samples, the median of --repeats renders, every N of a
+variant and every estimator taking turns (all its scenes are built first); relMSE is
 against a long reference (ris with tree candidates, another seed; its own relMSE, estimated
 from its variance channel, is printed; --reference-spp 0 measures time only). Emitters are
 hidden from the camera so that the error measured is the light-selection noise, not the
@@ -161,6 +162,7 @@ def main(argv=None) -> int:
     skipped = []   # (variant, N, the generator's reason)
     for layout, size in variants:
         variant = f"{layout}/{size}"
+        cases = []   # one per N: its scene, reference and renderers, all built before timing
         for n in [int(x) for x in args.lights.split(",")]:
             spec = spec_for(n, args.width, args.height, size, layout)
             try:
@@ -185,12 +187,19 @@ def main(argv=None) -> int:
                     continue
                 renderers[name] = Renderer(scene, ESTIMATORS[name], device_scene=ds)
                 render(scene, spp=1, seed=5, renderer=renderers[name])  # build and warm up
-            # Estimators turn about, so that a change in the machine's load falls on all alike.
-            results = {name: [] for name in renderers}
-            for _ in range(max(1, args.repeats)):
+            cases.append((n, spec, scene, ref, ref_err, renderers))
+        # Every N and every estimator turn about, so that a change in the machine's load falls
+        # on all alike: the ratios between N (the scaling target's) as well as between
+        # estimators are measured side by side.
+        results = {(case[0], name): [] for case in cases for name in case[5]}
+        for _ in range(max(1, args.repeats)):
+            for n, _, scene, _, _, renderers in cases:
                 for name, r in renderers.items():
-                    results[name].append(render(scene, spp=args.spp, seed=7, renderer=r))
-            for name, res_list in results.items():
+                    results[(n, name)].append(render(scene, spp=args.spp, seed=7, renderer=r))
+        for n, spec, scene, ref, ref_err, renderers in cases:
+            print(f"{variant}, N={n}:", flush=True)
+            for name in renderers:
+                res_list = results[(n, name)]
                 res = res_list[0]
                 m = res.metadata
                 samples = m["spp"] * scene.sensor.width * scene.sensor.height
@@ -213,11 +222,12 @@ def main(argv=None) -> int:
             for r in here:
                 if t_uniform:
                     r["relmse_at_uniform_time"] = r["relmse"] * r["kernel_seconds"] / t_uniform
+        del cases, results
 
     lines = [f"Machine: {platform.node()} ({os.cpu_count()} cores, load average "
              f"{' '.join(f'{x:.1f}' for x in os.getloadavg())} at the end); film "
              f"{args.width}x{args.height}, {args.spp} spp, emitters hidden; time per sample the "
-             f"median of {args.repeats} renders, estimators turn about"
+             f"median of {args.repeats} renders, every N and estimator turn about"
              + (f"; reference ris-tree {args.reference_spp} spp." if quality else "; no reference.")]
     checks = []
     for layout, size in variants:
