@@ -146,25 +146,33 @@ def allocate(size: dict[int, int], relvar: dict[int, float], cost: dict[int, flo
     per-sample relative variance; cost_j: its seconds per sample (any unit common to all).
     Returns (spp, whether the floors alone fit)."""
     ids = list(size)
-    root = {j: math.sqrt(max(relvar[j], 0.0) / cost[j]) if cost[j] > 0 else 0.0 for j in ids}
+    root = np.array([math.sqrt(max(relvar[j], 0.0) / cost[j]) if cost[j] > 0 else 0.0
+                     for j in ids])
+    floor = np.array([floors[j] for j in ids], np.int64)
+    sizes = np.array([size[j] for j in ids], np.int64)
+    kept = np.array([reused[j] for j in ids], np.int64)
 
     def alloc(k):
-        return {j: max(floors[j], int(round(k * root[j]))) for j in ids}
+        # round half to even, as Python's round()
+        return np.maximum(floor, np.rint(k * root).astype(np.int64))
 
     def spent(n):
-        return sum(size[j] * (n[j] - reused[j]) for j in ids)
+        return int((sizes * (n - kept)).sum())
+
+    def as_dict(n):
+        return {j: int(v) for j, v in zip(ids, n)}
 
     if not ids or spent(alloc(0.0)) > samples_left:
-        return alloc(0.0), not ids
-    if max(root.values()) == 0.0:
-        return alloc(0.0), True
+        return as_dict(alloc(0.0)), not ids
+    if root.max() == 0.0:
+        return as_dict(alloc(0.0)), True
     lo, hi = 0.0, 1.0
     while spent(alloc(hi)) <= samples_left and hi < 1e12:
         lo, hi = hi, hi * 2
     for _ in range(64):
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if spent(alloc(mid)) <= samples_left else (lo, mid)
-    return alloc(lo), True
+    return as_dict(alloc(lo)), True
 
 
 def allocate_levels(level: np.ndarray, relvar: np.ndarray, cost: np.ndarray,
@@ -180,15 +188,20 @@ def allocate_levels(level: np.ndarray, relvar: np.ndarray, cost: np.ndarray,
     ids, inverse = np.unique(level, return_inverse=True)
     a = np.bincount(inverse, np.maximum(np.asarray(relvar, np.float64), 0.0), len(ids))
     c = np.bincount(inverse, np.asarray(cost, np.float64), len(ids))
-    root = np.where(c > 0, np.sqrt(a / np.where(c > 0, c, 1.0)), 0.0)[inverse]
+    root_of = np.where(c > 0, np.sqrt(a / np.where(c > 0, c, 1.0)), 0.0)
+    # The search runs over the distinct (level, count) pairs, weighted by their pixels.
+    span = int(counts.max(initial=0)) + 1
+    pairs, where, weight = np.unique(inverse.astype(np.int64) * span + counts,
+                                     return_inverse=True, return_counts=True)
+    root, have = root_of[pairs // span], pairs % span
 
     def targets(k):
-        return np.maximum(counts, np.rint(k * root).astype(np.int64))
+        return np.maximum(have, np.rint(k * root).astype(np.int64))
 
     def spent(k):
-        return int((targets(k) - counts).sum())
+        return int(((targets(k) - have) * weight).sum())
 
-    if samples_left <= 0 or not counts.size or root.max() == 0.0:
+    if samples_left <= 0 or not counts.size or root_of.max() == 0.0:
         return counts.copy()
     lo, hi = 0.0, 1.0
     while spent(hi) <= samples_left and hi < 1e12:
@@ -196,4 +209,4 @@ def allocate_levels(level: np.ndarray, relvar: np.ndarray, cost: np.ndarray,
     for _ in range(64):
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if spent(mid) <= samples_left else (lo, mid)
-    return targets(lo)
+    return targets(lo)[where.ravel()]
