@@ -137,3 +137,13 @@ def test_run_names_missing_and_failing_sections(tmp_path, monkeypatch):
     broken = run.run_section("broken", True, tmp_path, {})
     assert broken["status"] == "failed" and "boom" in broken["unavailable"][0]
     assert broken["seconds"] >= 0 and "ValueError" in broken["traceback"]
+
+
+def test_allocation_efficiency_orders_its_bounds():
+    """The best per-pixel allocation bounds every other from below and the best 8-region
+    one bounds uniform (1) from below (Cauchy-Schwarz, Jensen); a plan spends its budget."""
+    ae = _module("allocation_efficiency")
+    out = ae.main(["--size", "24", "--truth-spp", "64", "--budgets", "12", "24"])
+    assert 0 < out["best_per_pixel"] <= out["true_regions"] <= 1.0
+    for r in (1, 2, 3):
+        assert all(e >= out["best_per_pixel"] - 1e-12 for e in out[f"rounds_{r}"])

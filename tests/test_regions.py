@@ -267,6 +267,8 @@ estimator = "auto"
      "map.variance.estimators[1]", "needs an estimator"),
     (("estimators = [", "trial_stride = 0, estimators = ["), "map.variance.trial_stride",
      "1..64"),
+    (("estimators = [", "rounds = 0, estimators = ["), "map.variance.rounds", "1..8"),
+    (("estimators = [", "rounds = 2.5, estimators = ["), "map.variance.rounds", "integer"),
     (("[\"power\", { estimator = \"ris\", candidates = 4 }]", "[]"),
      "map.variance.estimators", "expected a list"),
     (("[region.1]", "[region.1]\nestimator = \"fastest\""), "region.1.estimator",
@@ -289,6 +291,9 @@ def test_auto_estimator_needs_candidates(tmp_path):
     with pytest.raises(ManylightsError, match=r"region.0.estimator: \"auto\" needs"):
         Plan([Region(0, estimator="auto")])
     plan = load_plan(write_plan(tmp_path, VARIANCE))
+    assert plan.map.rounds == 1
+    assert load_plan(write_plan(tmp_path, VARIANCE.replace("estimators = [", "rounds = 3, "
+                                                           "estimators = ["))).map.rounds == 3
     assert plan.regions[0].estimator == "auto" and plan.regions[1].estimator == "power"
     assert plan.map.estimators == ((("estimator", "power"),),
                                    (("candidates", 4), ("estimator", "ris")))
