@@ -10,12 +10,14 @@ For each N, a generated scene (manylights generate: N square lights over four de
 power above a floor with boxes) is rendered by every estimator at equal samples. The scene
 comes in two layouts (--layouts, the generator's `layout`):
 - `volume`: the lights scattered through the volume above the floor, the camera above and
-  behind them: camera and shadow rays cross the cloud of 2N light triangles, and a ray
+  behind them: camera, shadow and BSDF rays cross the cloud of 2N light triangles, and a ray
   crossing a uniform cloud of small objects visits more BVH nodes as N grows (about
   N^(1/3)), whatever the estimator;
 - `ceiling`: the lights in a thin layer under a ceiling, the camera below it looking at the
   floor: a shadow ray meets light geometry only at its end, having crossed at most the bottom
-  of the layer, so what grows with N is the choice more than the rays;
+  of the layer, and a BSDF ray only crosses the layer, so the light geometry is out of the
+  rays' way; what still grows with N is the choice, and the memory the rays and the choice
+  walk (at 10^5 lights the BVH, lights and light tree are several times the caches);
 and two sizes of the lights (--sizes):
 - `fixed`: every light has side 0.05 whatever N, so the total light area grows with N; the
   lights are geometry too (two triangles each in the BVH), and at 10^5 lights they cover the
@@ -38,7 +40,7 @@ equal time assumes relMSE proportional to 1/time (unbiased Monte Carlo): relMSE_
 relMSE * t / T, with T the time `uniform` took; time to reach a relMSE target is
 t * relMSE / target. The checks print tree's time per sample at the largest N over its
 time at the smallest beside uniform's, in each variant: uniform's ratio is what the
-geometry costs. --quick renders the constant-area size of both layouts. Writes
+rays cost. --quick renders the constant-area size of both layouts. Writes
 estimators.json and estimators.md.
 """
 
