@@ -12,7 +12,7 @@ Two layouts of the lights (`layout`):
 - "ceiling": a hall lit by fixtures, in a thin layer (centres 0.1 deep) just under a ceiling at
   y = 3, tilted by up to 10 degrees, the camera under the layer looking down at the floor and
   boxes (every pixel sees the floor or a box), so rays meet light geometry only where a shadow
-  ray ends on its light, having crossed at most the bottom of the layer. The lights must fit
+  ray ends on its light or a BSDF ray crosses the thin layer. The lights must fit
   under the ceiling: their total area at most its area, (2 extent)^2 (with side 0.05, up to
   25,600 lights); beyond, give `total_light_area`, which is what this layout is meant for.
 Both layouts draw the same random numbers in the same order, so for one seed the lights have
