@@ -11,10 +11,10 @@ Two layouts of the lights (`layout`):
   of lights: a ray's traversal visits more BVH nodes as N grows, whatever the estimator;
 - "ceiling": a hall lit by fixtures, in a thin layer (centres 0.1 deep) just under a ceiling at
   y = 3, tilted by up to 10 degrees, the camera under the layer looking down at the floor and
-  boxes (every pixel sees the floor or a box), so rays meet light geometry only where a shadow
-  ray ends on its light or a BSDF ray crosses the thin layer. The lights must fit
-  under the ceiling: their total area at most its area, (2 extent)^2 (with side 0.05, up to
-  25,600 lights); beyond, give `total_light_area`, which is what this layout is meant for.
+  boxes (every pixel of a 4:3 film sees the floor or a box), so rays meet light geometry only
+  where a shadow ray ends on its light or a BSDF ray crosses the thin layer. The lights must
+  fit under the ceiling: their total area at most its area, (2 extent)^2 (with side 0.05, up
+  to 25,600 lights); beyond, give `total_light_area`, which is what this layout is meant for.
 Both layouts draw the same random numbers in the same order, so for one seed the lights have
 the same x, z, powers, tints and enclosures; only their heights and tilts differ.
 """
