@@ -48,17 +48,29 @@ class Accumulator:
                 self.sum_sq[pixels] += s * s
                 self.count[pixels] += ok
 
-    def mean(self) -> np.ndarray:
-        n = np.maximum(self.count, 1)[:, None]
-        return self.sum / n
+    def mean(self, index=None) -> np.ndarray:
+        """Per pixel (of `index`, default all) the mean of its samples, 0 with none."""
+        s, c = (self.sum, self.count) if index is None else (self.sum[index], self.count[index])
+        return s / np.maximum(c, 1)[:, None]
 
-    def variance_of_mean(self) -> np.ndarray:
+    def variance_of_mean(self, index=None) -> np.ndarray:
         """Unbiased sample variance divided by n; 0 where fewer than two samples."""
-        n = self.count[:, None].astype(np.float64)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            m = self.sum / n
-            # sum_sq - n m^2 can round slightly below 0 for a constant pixel: that is
-            # rounding, not a negative variance, so it is taken as 0.
-            s2 = np.maximum(self.sum_sq - n * m * m, 0.0) / (n - 1.0)
-            v = s2 / n
-        return np.where(n >= 2, v, 0.0)
+        return self.mean_and_variance(index)[1]
+
+    def mean_and_variance(self, index=None) -> tuple[np.ndarray, np.ndarray]:
+        """mean() and variance_of_mean() of the pixels `index` (default all), together."""
+        if index is None:
+            s, q, c = self.sum, self.sum_sq, self.count
+        else:
+            s, q, c = self.sum[index], self.sum_sq[index], self.count[index]
+        n = c.astype(np.float64)[:, None]
+        n1 = np.maximum(n, 1.0)
+        m = s / n1
+        # sum_sq - n m^2 can round slightly below 0 for a constant pixel: that is
+        # rounding, not a negative variance, so it is taken as 0.
+        d = q - n * m * m
+        np.maximum(d, 0.0, out=d)
+        d /= np.maximum(n - 1.0, 1.0)
+        d /= n1
+        d[c < 2] = 0.0
+        return m, d

@@ -14,6 +14,7 @@ near each other in a pixel list share BVH nodes and cache lines on the device.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -43,6 +44,18 @@ def _spread_bits(v: np.ndarray) -> np.ndarray:
     for shift, mask in ((8, 0x00FF00FF), (4, 0x0F0F0F0F), (2, 0x33333333), (1, 0x55555555)):
         v = (v | (v << np.uint64(shift))) & np.uint64(mask)
     return v
+
+
+@functools.lru_cache(maxsize=8)
+def _image_tile_order(width: int, height: int) -> np.ndarray:
+    order = tile_order(np.arange(width * height, dtype=np.uint32), width)
+    order.flags.writeable = False
+    return order
+
+
+def image_tile_order(width: int, height: int) -> np.ndarray:
+    """Every pixel of a width x height image in tile order (computed once per size)."""
+    return _image_tile_order(width, height)
 
 
 def tile_order(pixels: np.ndarray, width: int) -> np.ndarray:
@@ -169,7 +182,8 @@ def allocate(size: dict[int, int], relvar: dict[int, float], cost: dict[int, flo
     lo, hi = 0.0, 1.0
     while spent(alloc(hi)) <= samples_left and hi < 1e12:
         lo, hi = hi, hi * 2
-    for _ in range(64):
+    # Counts are integers: k to 1e-9 relative is well past the last one that can change.
+    while hi - lo > 1e-9 * hi:
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if spent(alloc(mid)) <= samples_left else (lo, mid)
     return as_dict(alloc(lo)), True
@@ -206,7 +220,7 @@ def allocate_levels(level: np.ndarray, relvar: np.ndarray, cost: np.ndarray,
     lo, hi = 0.0, 1.0
     while spent(hi) <= samples_left and hi < 1e12:
         lo, hi = hi, hi * 2
-    for _ in range(64):
+    while hi - lo > 1e-9 * hi:
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if spent(mid) <= samples_left else (lo, mid)
     return targets(lo)[where.ravel()]

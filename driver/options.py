@@ -5,7 +5,7 @@ has its own. `None` for integrator and max_depth means: the scene file's."""
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass, fields, replace
 
 from .errors import ManylightsError
 
@@ -46,4 +46,5 @@ class RenderOptions:
         return replace(self, **changes).validate()
 
     def as_dict(self) -> dict:
-        return asdict(self)
+        # Flat fields: no need for asdict's recursive copy (10x slower, called per region).
+        return {f.name: getattr(self, f.name) for f in fields(self)}

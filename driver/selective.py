@@ -29,8 +29,8 @@ from .errors import ManylightsError
 from .kernels import render_program_spec, resolve_integrator
 from .options import RenderOptions
 from .progress import Progress
-from .allocation import (Trial, allocate, allocate_levels, choose_estimators, option_label,
-                         tile_order, trial_pixels)
+from .allocation import (Trial, allocate, allocate_levels, choose_estimators,
+                         image_tile_order, option_label, tile_order, trial_pixels)
 from .regions import (AUTO, OPTION_KEYS, MaskMap, Plan, ShapesMap, VarianceMap, box_filter, id_dtype,
                       load_plan, max_filter, relative_variance, variance_map)
 from .render import DeviceScene, DeviceSums, Renderer, RenderResult, pass_counts
@@ -222,7 +222,7 @@ def _group(region_map: np.ndarray) -> dict[int, np.ndarray]:
     """Each id's pixel indices (uint32) in tile order (allocation.tile_order: a work-group
     covers a compact patch of the region), by one stable sort on (id, Morton code)."""
     h, w = region_map.shape
-    order = tile_order(np.arange(h * w, dtype=np.uint32), w)
+    order = image_tile_order(w, h)
     flat = region_map.ravel()[order]
     order = order[np.argsort(flat, kind="stable")]
     ids, starts = np.unique(region_map.ravel()[order], return_index=True)
@@ -338,7 +338,7 @@ def _variance_pilot(scene: Scene, plan: Plan, base: RenderOptions, renderers: _R
         k = vm.pilot_spp * len(tpix)
         kernel = sum(j.kernel_seconds for j in js)
         t = Trial(o, option_label(o, default),
-                  relative_variance(acc.mean(), acc.variance_of_mean()) * vm.pilot_spp,
+                  relative_variance(*acc.mean_and_variance()) * vm.pilot_spp,
                   kernel / max(k, 1))
         trials.append(t)
         trial_records.append({"label": t.label, **renderers.record(o),
@@ -355,7 +355,7 @@ def _variance_pilot(scene: Scene, plan: Plan, base: RenderOptions, renderers: _R
     else:
         popts, chosen_by = default.validate(), "default"
     pilot_acc = Accumulator(num_pixels)
-    rest = tile_order(np.arange(num_pixels, dtype=np.uint32), w)
+    rest = image_tile_order(w, h)
     if popts in cands:
         # The trial's samples of the pilot's options are the pilot's samples of the trial
         # pixels (same seed, pixels and sample indices): kept, not rendered twice.
@@ -377,10 +377,12 @@ def _variance_pilot(scene: Scene, plan: Plan, base: RenderOptions, renderers: _R
         seconds_per_sample = trials[cands.index(popts)].seconds_per_sample
     else:
         seconds_per_sample = pj.kernel_seconds / max(k, 1)
-    relvar_flat = relative_variance(pilot_acc.mean(), pilot_acc.variance_of_mean())
+    relvar_flat = relative_variance(*pilot_acc.mean_and_variance())
     relvar = relvar_flat.reshape(h, w)
-    region_map = variance_map(relvar, vm.quantiles, vm.smooth)
-    cuts = np.quantile(box_filter(relvar, vm.smooth), list(vm.quantiles))
+    smoothed = box_filter(relvar, vm.smooth)
+    cuts = np.quantile(smoothed, list(vm.quantiles))
+    # variance_map, its smoothing and quantiles computed once for the map and the record
+    region_map = np.searchsorted(cuts, smoothed, side="left").astype(id_dtype(len(cuts)))
     trial_kernel = sum(t["kernel_seconds"] for t in trial_records)
     record = {"estimator": popts.estimator, "options": option_label(popts, default),
               "chosen_by": chosen_by, "spp": vm.pilot_spp, "samples": samples,
@@ -569,10 +571,17 @@ def render_selective(scene: Scene, plan: Plan | str | os.PathLike, seed: int = 0
         job = _Job(rid, rend, pixels, int(spp_of[rid]), rec["seed"],
                    pass_size or rend.default_pass_size(len(pixels)))
         if reused[rid]:
-            for name in ("sum", "sum_sq", "count"):
-                getattr(acc, name)[pixels] = getattr(pilot.acc, name)[pixels]
             job.done = job.start = rec["reused_pilot_spp"] = reused[rid]
         jobs.append(job)
+    keep = [j.pixels for j in jobs if j.start]
+    if keep:
+        # The regions that continue from the pilot take its sums (in one copy when all do).
+        index = None if sum(map(len, keep)) == num_pixels else np.concatenate(keep)
+        for name in ("sum", "sum_sq", "count"):
+            if index is None:
+                getattr(acc, name)[:] = getattr(pilot.acc, name)
+            else:
+                getattr(acc, name)[index] = getattr(pilot.acc, name)[index]
     if pilot is not None:
         acc.nonfinite += pilot.acc.nonfinite
 
@@ -593,8 +602,7 @@ def render_selective(scene: Scene, plan: Plan | str | os.PathLike, seed: int = 0
                                       (bar, bar0, done), should_stop, pass_size)
     bar.close()
 
-    mean = acc.mean()
-    var = acc.variance_of_mean()
+    mean, var = acc.mean_and_variance()
     by_id = {}
     for j in jobs:
         by_id.setdefault(j.rid, []).append(j)
@@ -655,6 +663,8 @@ def _refine(plan: Plan, jobs: list, acc: Accumulator, stats: dict, groups: dict,
         first.setdefault(j.rid, j)
     pixels = np.concatenate([groups[rid] for rid in rids])
     region_of = np.concatenate([np.full(len(groups[rid]), k) for k, rid in enumerate(rids)])
+    ends = np.cumsum([len(groups[rid]) for rid in rids])
+    spans = [slice(e - len(groups[rid]), e) for rid, e in zip(rids, ends)]   # in `pixels`
     cost = np.empty(len(rids))
     for k, rid in enumerate(rids):
         j = first[rid]
@@ -670,28 +680,31 @@ def _refine(plan: Plan, jobs: list, acc: Accumulator, stats: dict, groups: dict,
         # This round's share of what is left: an equal part for it and each round after it.
         left = (budget_samples - spent) / (vm.rounds - r + 1)
         counts = acc.count[pixels].astype(np.int64)
-        mean, var = acc.mean()[pixels], acc.variance_of_mean()[pixels]
+        mean, var = acc.mean_and_variance(pixels)
         relvar = relative_variance(mean, var) * counts
         c = cost[region_of]
         # Smoothed over the auto pixels only: the others' variance is not this allocation's.
         key = np.zeros(h * w)
         key[pixels] = relvar / c
-        weight = box_filter(inside.reshape(h, w).astype(np.float64), vm.refine_smooth)
-        smooth = box_filter(key.reshape(h, w), vm.refine_smooth) / np.maximum(weight, 1e-12)
+        smooth = box_filter(key.reshape(h, w), vm.refine_smooth)
+        if not inside.all():
+            weight = box_filter(inside.reshape(h, w).astype(np.float64), vm.refine_smooth)
+            smooth = smooth / np.maximum(weight, 1e-12)
         smooth = smooth.ravel()[pixels]
         cuts = np.quantile(smooth, list(vm.quantiles))
         level = np.searchsorted(cuts, smooth, side="left")
         target = allocate_levels(level, relvar, c, counts, left)
         new = []
-        for k, rid in enumerate(rids):
-            sel = (region_of == k) & (target > counts)
+        for rid, span in zip(rids, spans):
+            have, want = counts[span], target[span]
+            sel = want > have
             if not sel.any():
                 continue
             j0 = first[rid]
             # One job per region: each pixel continues from its own count (ranges).
-            px = pixels[sel]     # still in tile order: groups' lists are
-            ranges = np.column_stack([counts[sel], target[sel]]).astype(np.uint32)
-            new.append(_Job(rid, j0.renderer, px, int((target[sel] - counts[sel]).max()),
+            px = pixels[span][sel]     # still in tile order: groups' lists are
+            ranges = np.column_stack([have[sel], want[sel]]).astype(np.uint32)
+            new.append(_Job(rid, j0.renderer, px, int((want[sel] - have[sel]).max()),
                             j0.seed, pass_size or j0.renderer.default_pass_size(len(px)),
                             ranges=ranges))
         partial, done = _render_jobs(new, acc, bar, bar0, should_stop, bar_offset=bar_done)
@@ -779,7 +792,7 @@ def render_adaptive(scene: Scene, target: float, options: RenderOptions | str | 
             break
         if n == levels[-1]:
             break
-        err = relative_error(acc.mean().reshape(h, w, 3), acc.variance_of_mean().reshape(h, w, 3),
+        err = relative_error(*(a.reshape(h, w, 3) for a in acc.mean_and_variance()),
                              dilate).ravel()
         active = np.ascontiguousarray(active[err[active] > target])
         if not len(active):
@@ -789,8 +802,7 @@ def render_adaptive(scene: Scene, target: float, options: RenderOptions | str | 
             break
     bar.close()
 
-    mean = acc.mean().reshape(h, w, 3)
-    var = acc.variance_of_mean().reshape(h, w, 3)
+    mean, var = (a.reshape(h, w, 3) for a in acc.mean_and_variance())
     err = relative_error(mean, var, dilate)
     region_map = level_of.reshape(h, w)
     opts = _options_record(scene, rend.options, rend.spec)
