@@ -11,7 +11,8 @@ better. Printed for:
   regions' samples from the pilot's estimate of their mean, floors at the pilot's count;
   and with `rounds` 2 and 3, each later round re-estimating every pixel from its own
   samples (taken from full renders of the same seed, which are the same samples) with the
-  library's allocate_levels.
+  library's allocate_levels; without and with a defensive floor of a quarter of the budget
+  (VarianceMap.floor_share).
 
     python benchmarks/allocation_efficiency.py [--scene cornell-36] [--size 128]
         [--estimator ris --candidates 2] [--truth-spp 1024] [--budgets 16 32 64 128]
@@ -26,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from selective_benefit import SCENES  # noqa: E402
+from selective_benefit import SCENES, set_size  # noqa: E402
 
 from manylights.allocation import allocate_levels  # noqa: E402
 from manylights.options import RenderOptions  # noqa: E402
@@ -57,13 +58,18 @@ class Samples:
 
 
 def efficiency(a: np.ndarray, n: np.ndarray) -> float:
-    return float((a / n).mean() * n.mean() / a.mean())
+    # A pixel with no variance needs no samples (n = 0 there: no error either).
+    err = np.divide(a, n, out=np.zeros_like(a, dtype=np.float64), where=n > 0)
+    return float(err.mean() * n.mean() / a.mean())
 
 
-def plan(samples: Samples, budget: float, pilot_spp: int, smooth: int, rounds: int):
-    """Per-pixel counts of a plan of `rounds` rounds (no trial: one estimator)."""
+def plan(samples: Samples, budget: float, pilot_spp: int, smooth: int, rounds: int,
+         floor_share: float = 0.0):
+    """Per-pixel counts of a plan of `rounds` rounds (no trial: one estimator), every pixel
+    first raised to floor_share of the budget."""
     counts = np.full(samples.relvar(pilot_spp).shape, pilot_spp, np.int64)
-    est = samples.relvar(pilot_spp)
+    counts = np.maximum(counts, int(np.ceil(floor_share * budget)))
+    est = samples.at_counts(counts)
     for r in range(1, rounds + 1):
         s = smooth if r == 1 else max(smooth - 1, min(smooth, 1))
         level = variance_map(est, QUANTILES, s).ravel()
@@ -86,11 +92,11 @@ def main(argv=None):
     ap.add_argument("--budgets", type=float, nargs="+", default=[16, 32, 64, 128])
     args = ap.parse_args(argv)
     scene = SCENES[args.scene]()
-    scene.sensor.width = scene.sensor.height = args.size
+    set_size(scene, args.size)
     options = RenderOptions(args.estimator, candidates=args.candidates)
     renderer = DeviceScene(scene).renderer(options)
     truth = Samples(scene, renderer, seed=99).relvar(args.truth_spp)
-    print(f"{args.scene} {args.size}x{args.size}, {args.estimator} "
+    print(f"{args.scene} {scene.sensor.width}x{scene.sensor.height}, {args.estimator} "
           f"(candidates {args.candidates}), truth {args.truth_spp} spp: relMSE x samples "
           f"over uniform's (1 = no gain)")
     out = {"best_per_pixel": float(np.sqrt(truth).mean() ** 2 / truth.mean())}
@@ -103,11 +109,13 @@ def main(argv=None):
     samples = Samples(scene, renderer, seed=5)
     print(f"  plan, pilot {args.pilot_spp} spp, smooth {args.smooth}:  " + "  ".join(
         f"budget {b:g}" for b in args.budgets))
-    for rounds in (1, 2, 3):
-        effs = [efficiency(truth, plan(samples, b, args.pilot_spp, args.smooth, rounds))
-                for b in args.budgets]
-        out[f"rounds_{rounds}"] = effs
-        print(f"    rounds {rounds}: " + "  ".join(f"{e:10.3f}" for e in effs))
+    for share in (0.0, 0.25):
+        for rounds in (1, 2, 3):
+            effs = [efficiency(truth, plan(samples, b, args.pilot_spp, args.smooth, rounds,
+                                           share)) for b in args.budgets]
+            out[f"rounds_{rounds}" + ("" if share == 0 else f"_floor_{share:g}")] = effs
+            print(f"    rounds {rounds}, floor_share {share:g}: " +
+                  "  ".join(f"{e:10.3f}" for e in effs))
     return out
 
 

@@ -89,7 +89,16 @@ def cornell_many(base: Scene, nx: int = 40, nz: int = 25, decades: float = 4.0,
 SCENES = {
     "cornell-36": lambda: load_scene(ROOT / "scenes" / "cornell-36.xml"),
     "cornell-1000": lambda: cornell_many(load_scene(ROOT / "scenes" / "cornell-36.xml")),
+    # `manylights generate -n 1000` (scenes/many-1000.xml): lights through the volume, a fifth
+    # of them enclosed, 4:3.
+    "many-1000": lambda: load_scene(ROOT / "scenes" / "many-1000.xml"),
 }
+
+
+def set_size(scene: Scene, size: int) -> None:
+    """`size` pixels wide, the scene's own aspect kept (the Cornell scenes are square)."""
+    w, h = scene.sensor.width, scene.sensor.height
+    scene.sensor.width, scene.sensor.height = size, max(1, round(size * h / w))
 # The reference: RIS (another unbiased estimator), another seed, many samples. Pixels that
 # see the edge of a light (radiance ~60 over part of the pixel) dominate relMSE whatever the
 # estimator, and only samples per pixel reduce their noise: 64 spp of `all` differ from
@@ -208,14 +217,16 @@ def match(plan_rows, u):
 
 def bench_scene(name, size, seeds, budgets, plan_budgets, target, ref_spp, cache):
     scene = SCENES[name]()
-    scene.sensor.width = scene.sensor.height = size
-    print(f"\n{name}: {len(scene.lights)} lights, {size}x{size}; reference: {REF_ESTIMATOR} "
+    set_size(scene, size)
+    print(f"\n{name}: {len(scene.lights)} lights, {scene.sensor.width}x{scene.sensor.height}; "
+          f"reference: {REF_ESTIMATOR} "
           f"{ref_spp} spp ...", file=sys.stderr, flush=True)
     ref, ref_var, ref_seconds = reference(name, scene, ref_spp, cache)
     ref_info = {"estimator": REF_ESTIMATOR, "spp": ref_spp, "seed": REF_SEED,
                 "seconds": ref_seconds, "expected_relmse": expected_relmse(ref_var, ref)}
     b = Bench(scene, ref, seeds)
-    out = {"scene": name, "lights": len(scene.lights), "size": size, "reference": ref_info,
+    out = {"scene": name, "lights": len(scene.lights), "size": size,
+           "width": scene.sensor.width, "height": scene.sensor.height, "reference": ref_info,
            "device": str(b.ds.device_info)}
 
     # The variance-driven plan over a range of budgets against uniform allocations of the
@@ -242,7 +253,7 @@ def bench_scene(name, size, seeds, budgets, plan_budgets, target, ref_spp, cache
 
     # Foveated plan against uniform with its total samples; ROI: the fovea (region 0).
     fplan = load_plan(PLANS / "foveated.toml")
-    fovea = fplan.region_map(size, size) == 0
+    fovea = fplan.region_map(scene.sensor.width, scene.sensor.height) == 0
     frow, = b.measure_all([b.plan("foveated plan", fplan, roi=fovea)])
     fu, = b.measure_all([b.uniform(frow["samples"] / b.pixels, roi=fovea)])
     out["foveated"] = {"plan": frow, "uniform": fu}
@@ -267,7 +278,7 @@ def fmt(v, spec):
 
 def print_scene(r):
     v = r["variance"]
-    print(f"\n## {r['scene']} ({r['lights']} lights, {r['size']}x{r['size']}; reference "
+    print(f"\n## {r['scene']} ({r['lights']} lights, {r['width']}x{r['height']}; reference "
           f"{r['reference']['estimator']} {r['reference']['spp']} spp, its own expected relMSE "
           f"{r['reference']['expected_relmse']:.2e}; baseline estimator {v['baseline']}, "
           f"best single estimator {v['best_single']})")

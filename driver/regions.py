@@ -144,7 +144,13 @@ class VarianceMap:
     per pixel estimates poorly), and the next round's samples go to the pixels of each
     quantile of that estimate (smoothed with a radius one less than `smooth`, as each pixel
     now has more samples of its own, but at least 1 if `smooth` is) as sqrt(a / c). A pixel
-    keeps its region and estimator: only its sample count changes."""
+    keeps its region and estimator: only its sample count changes.
+
+    `floor_share`: no "auto"-spp region gets fewer than this share of the budget per pixel
+    (a defensive allocation): a pilot of a few samples misses the rare bright paths of a
+    pixel (small or enclosed lights far off), calls it converged and would starve it; with a
+    quarter of the budget everywhere, relMSE is at most 4x uniform's whatever the estimate,
+    at a cost of a few per cent where the estimate is right."""
     pilot_spp: int = 8
     estimator: str | None = None
     quantiles: tuple[float, ...] = (0.5, 0.9)
@@ -152,6 +158,7 @@ class VarianceMap:
     estimators: tuple = ()
     trial_stride: int = 4
     rounds: int = 1
+    floor_share: float = 0.25
 
     def __post_init__(self):
         # Candidates as sorted (key, value) tuples: hashable, and equal when equal as dicts.
@@ -298,6 +305,10 @@ class Plan:
             if not _is_int(m.rounds) or not 1 <= m.rounds <= MAX_ROUNDS:
                 raise self.error("map.variance.rounds",
                                  f"rounds must be in 1..{MAX_ROUNDS} (got {m.rounds})")
+            if not (_is_number(m.floor_share) and 0 <= m.floor_share < 1):
+                raise self.error("map.variance.floor_share",
+                                 f"floor_share is a share of the budget in [0, 1) "
+                                 f"(got {m.floor_share})")
             if not _is_int(m.trial_stride) or not 1 <= m.trial_stride <= 64:
                 raise self.error("map.variance.trial_stride",
                                  "the trial stride is an integer in 1..64 pixels")
@@ -548,7 +559,7 @@ _MAP_KEYS = {"mask", "ids", "shape", "background", "units", "variance"}
 _SHAPE_KEYS = {"rect": {"type", "min", "max", "id", "units"},
                "disc": {"type", "center", "radii", "ids", "units"}}
 _VARIANCE_KEYS = {"pilot_spp", "estimator", "quantiles", "smooth", "estimators",
-                  "trial_stride", "rounds"}
+                  "trial_stride", "rounds", "floor_share"}
 
 
 class _File:
@@ -678,6 +689,8 @@ def _map(f: _File, m: dict, folder: Path):
         args["trial_stride"] = f.number(v["trial_stride"], "map.variance.trial_stride", True)
     if "rounds" in v:
         args["rounds"] = f.number(v["rounds"], "map.variance.rounds", True)
+    if "floor_share" in v:
+        args["floor_share"] = f.number(v["floor_share"], "map.variance.floor_share")
     if "estimators" in v:
         cands = v["estimators"]
         if not isinstance(cands, list) or not cands:

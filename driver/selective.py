@@ -465,6 +465,9 @@ def _budget(plan: Plan, opts: dict, groups: dict, pilot: _Pilot | None, default_
         if n != "auto":
             reuse = reuse and n >= pilot.spp
         floors[rid] = pilot.spp if reuse else 1
+        if n == "auto" and pilot is not None:
+            # The defensive share: no auto region below floor_share of the budget.
+            floors[rid] = max(floors[rid], math.ceil(plan.map.floor_share * plan.budget))
         reused[rid] = pilot.spp if reuse else 0
         spp_of[rid] = n
     note, stats = None, {}

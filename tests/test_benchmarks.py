@@ -145,5 +145,6 @@ def test_allocation_efficiency_orders_its_bounds():
     ae = _module("allocation_efficiency")
     out = ae.main(["--size", "24", "--truth-spp", "64", "--budgets", "12", "24"])
     assert 0 < out["best_per_pixel"] <= out["true_regions"] <= 1.0
-    for r in (1, 2, 3):
-        assert all(e >= out["best_per_pixel"] - 1e-12 for e in out[f"rounds_{r}"])
+    for key, effs in out.items():
+        if key.startswith("rounds_"):
+            assert all(e >= out["best_per_pixel"] - 1e-12 for e in effs), key

@@ -95,9 +95,9 @@ def host_only_device_scene(scene, monkeypatch):
     return DeviceScene(scene)
 
 
-def refined_plan(budget=24):
-    vm = VarianceMap(pilot_spp=4, quantiles=(0.5, 0.9), smooth=2, rounds=3,
-                     estimators=("power", "uniform"), trial_stride=2)
+def refined_plan(budget=24, floor_share=0.25, rounds=3):
+    vm = VarianceMap(pilot_spp=4, quantiles=(0.5, 0.9), smooth=2, rounds=rounds,
+                     estimators=("power", "uniform"), trial_stride=2, floor_share=floor_share)
     return Plan([Region(i, estimator="auto", spp="auto") for i in range(3)], map=vm,
                 budget=budget, defaults={"estimator": "power"})
 
@@ -235,6 +235,17 @@ def test_rounds_refine_per_pixel_counts_and_keep_every_pixel_a_full_render(scene
     # More samples where the first round's estimate of the error was higher.
     first = [r["spp"] for r in sorted(res.regions, key=lambda r: r["id"])]
     assert first[0] <= first[1] <= first[2]
+
+
+@pytest.mark.parametrize("rounds", [1, 2])
+def test_floor_share_keeps_every_auto_pixel_above_its_share_of_the_budget(scene, ds, rounds):
+    starved = render_selective(scene, refined_plan(32, 0.0, rounds), seed=7, device_scene=ds)
+    floor = render_selective(scene, refined_plan(32, 0.5, rounds), seed=7, device_scene=ds)
+    # Without a floor the lowest-error pixels keep the pilot's 4; with half the budget as
+    # the floor every pixel has at least 16, and the budget still holds.
+    assert starved.samples.min() < 16 and floor.samples.min() >= 16
+    for res in (starved, floor):
+        assert res.metadata["rendered_samples"] <= 32 * W * H
 
 
 def test_adaptive_pixels_equal_full_renders_at_their_final_spp(scene, ds):
