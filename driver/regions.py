@@ -149,8 +149,9 @@ class VarianceMap:
     `floor_share`: no "auto"-spp region gets fewer than this share of the budget per pixel
     (a defensive allocation): a pilot of a few samples misses the rare bright paths of a
     pixel (small or enclosed lights far off), calls it converged and would starve it; with a
-    quarter of the budget everywhere, relMSE is at most 4x uniform's whatever the estimate,
-    at a cost of a few per cent where the estimate is right."""
+    quarter of the budget everywhere, relMSE is at most 4x uniform's whatever the estimate
+    (benchmarks/allocation_efficiency.py: on many-1000 it turns 1.6x uniform's samples at
+    equal error into 0.86x, and it helps the Cornell scenes a little too)."""
     pilot_spp: int = 8
     estimator: str | None = None
     quantiles: tuple[float, ...] = (0.5, 0.9)
