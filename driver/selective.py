@@ -32,7 +32,7 @@ from .progress import Progress
 from .allocation import (Trial, allocate, allocate_levels, choose_estimators,
                          image_tile_order, option_label, tile_order, trial_pixels)
 from .regions import (AUTO, OPTION_KEYS, MaskMap, Plan, ShapesMap, VarianceMap, box_filter, id_dtype,
-                      load_plan, max_filter, relative_variance, variance_map)
+                      load_plan, max_filter, relative_variance)
 from .render import DeviceScene, DeviceSums, Renderer, RenderResult, pass_counts
 from .scene import Scene
 
