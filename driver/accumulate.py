@@ -30,14 +30,11 @@ class Accumulator:
         for k, s in enumerate(samples):
             s = s.astype(np.float64)
             ok = np.isfinite(s).all(axis=1)
+            bad = ~ok if counts is None else ~ok & (counts > k)
             if counts is not None:
-                here = counts > k
-                self.nonfinite += int((~ok & here).sum())
-                ok &= here
-                if not ok.all():
-                    s = np.where(ok[:, None], s, 0.0)
-            elif not ok.all():
-                self.nonfinite += int((~ok).sum())
+                ok &= counts > k
+            if not ok.all():
+                self.nonfinite += int(bad.sum())
                 s = np.where(ok[:, None], s, 0.0)
             if pixels is None:
                 self.sum += s

@@ -47,15 +47,12 @@ def _spread_bits(v: np.ndarray) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=8)
-def _image_tile_order(width: int, height: int) -> np.ndarray:
+def image_tile_order(width: int, height: int) -> np.ndarray:
+    """Every pixel of a width x height image in tile order (computed once per size, so
+    read-only: callers index it into new arrays)."""
     order = tile_order(np.arange(width * height, dtype=np.uint32), width)
     order.flags.writeable = False
     return order
-
-
-def image_tile_order(width: int, height: int) -> np.ndarray:
-    """Every pixel of a width x height image in tile order (computed once per size)."""
-    return _image_tile_order(width, height)
 
 
 def tile_order(pixels: np.ndarray, width: int) -> np.ndarray:

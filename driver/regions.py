@@ -675,23 +675,16 @@ def _map(f: _File, m: dict, folder: Path):
                          m.get("units", "fraction"))
     v = f.table(m["variance"], "map.variance")
     f.keys(v, _VARIANCE_KEYS, "map.variance")
-    args = {}
-    if "pilot_spp" in v:
-        args["pilot_spp"] = f.number(v["pilot_spp"], "map.variance.pilot_spp", True)
-    if "smooth" in v:
-        args["smooth"] = f.number(v["smooth"], "map.variance.smooth", True)
+    # Numbers (integers but for floor_share), each checked again by Plan.validate.
+    args = {key: f.number(v[key], f"map.variance.{key}", key != "floor_share")
+            for key in ("pilot_spp", "smooth", "trial_stride", "rounds", "floor_share")
+            if key in v}
     if "quantiles" in v:
         args["quantiles"] = f.numbers(v["quantiles"], "map.variance.quantiles")
     if "estimator" in v:
         if not isinstance(v["estimator"], str):
             raise f.error("map.variance.estimator", "expected a string")
         args["estimator"] = v["estimator"]
-    if "trial_stride" in v:
-        args["trial_stride"] = f.number(v["trial_stride"], "map.variance.trial_stride", True)
-    if "rounds" in v:
-        args["rounds"] = f.number(v["rounds"], "map.variance.rounds", True)
-    if "floor_share" in v:
-        args["floor_share"] = f.number(v["floor_share"], "map.variance.floor_share")
     if "estimators" in v:
         cands = v["estimators"]
         if not isinstance(cands, list) or not cands:

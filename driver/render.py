@@ -51,7 +51,8 @@ class PassResult:
     dropped: dict = field(default_factory=dict)
 
 
-# Pixel lists whose device copies a renderer keeps (more than a plan has regions).
+# Pixel lists and sample ranges whose device copies a renderer keeps (more than a plan has
+# regions).
 PIXEL_BUFFERS_KEPT = 16
 # Scratch memory one pass may use for contribution-cdf's per-work-item CDFs.
 CDF_SCRATCH_BYTES = 256 << 20
@@ -210,34 +211,36 @@ class Renderer:
         n = num_pixels or self.num_pixels
         return max(1, SAMPLES_PER_PASS // (n * self.shadow_rays_per_sample))
 
-    def _pixels_buffer(self, pixels: np.ndarray | None):
-        """The device copy of a pixel list, kept for the lists used most recently (a
-        selective render cycles through its regions' lists pass after pass). Keyed by the
-        list's contents, not its address: a list changed in place must not reuse a stale
-        copy."""
+    def _device_copy(self, a: np.ndarray):
+        """A read-only device copy of uint32 array `a`, kept for the arrays used most
+        recently (a selective render cycles through its regions' pixel lists and sample
+        ranges pass after pass). Keyed by the contents, not the address: an array changed in
+        place must not reuse a stale copy."""
         import pyopencl as cl
-        pixels = self.all_pixels if pixels is None else np.ascontiguousarray(pixels, np.uint32)
-        key = hashlib.blake2b(pixels.tobytes(), digest_size=16).digest()
+        key = hashlib.blake2b(a.tobytes(), digest_size=16).digest()
         buf = self._pixel_buffers.pop(key, None)
         if buf is None:
             buf = cl.Buffer(self.ctx, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR,
-                            hostbuf=pixels)
+                            hostbuf=a)
             while len(self._pixel_buffers) >= PIXEL_BUFFERS_KEPT:
                 self._pixel_buffers.pop(next(iter(self._pixel_buffers)))
         self._pixel_buffers[key] = buf  # most recent last
-        return buf, pixels.shape[0]
+        return buf
+
+    def _pixels_buffer(self, pixels: np.ndarray | None):
+        """The device copy of a pixel list (default: all pixels) and its length."""
+        pixels = self.all_pixels if pixels is None else np.ascontiguousarray(pixels, np.uint32)
+        return self._device_copy(pixels), pixels.shape[0]
 
     def _ranges_buffer(self, ranges: np.ndarray | None, n: int):
         """The device copy of per-item sample ranges ((n, 2) uint32: first sample, end), or
         None (a NULL argument: every item renders the pass's samples)."""
-        import pyopencl as cl
         if ranges is None:
             return None
         ranges = np.ascontiguousarray(ranges, np.uint32)
         if ranges.shape != (n, 2):
             raise ValueError(f"ranges must be (pixels, 2), got {ranges.shape}")
-        return cl.Buffer(self.ctx, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR,
-                         hostbuf=ranges)
+        return self._device_copy(ranges)
 
     def _scene_args(self, pix_buf, item0, items, n, seed, sample0, count, ranges_buf=None):
         b = self.buffers

@@ -115,15 +115,16 @@ def _device_scene(scene: Scene, device, device_scene) -> DeviceScene:
     return device_scene
 
 
-def _run(job: _Job, count: int, local: Accumulator, sums: DeviceSums | None) -> int:
-    """One pass of `job` into `local` (its own accumulators, in its pixels' order): through
-    `sums`, their copy on the device (indexed by place in the list, read back into `local`
-    by _render_jobs), where the device has doubles, else through the host."""
+def _run(job: _Job, count: int, local: Accumulator, sums: DeviceSums | None,
+         by_item: bool) -> int:
+    """One pass of `job`: through `sums`, a copy of accumulators on the device (indexed by
+    place in the job's pixel list with `by_item`, else by pixel), where the device has
+    doubles, else into `local` on the host (its own accumulators, in its pixels' order)."""
     t0 = time.perf_counter()
     rendered = job.pass_samples(count)
     if sums is not None:
         res = job.renderer.run_pass_sums(sums, job.seed, job.done, count, job.pixels,
-                                         by_item=True, ranges=job.ranges)
+                                         by_item=by_item, ranges=job.ranges)
     else:
         res = job.renderer.run_pass(job.seed, job.done, count, job.pixels, ranges=job.ranges)
         local.add(res.samples, counts=None if job.ranges is None else
@@ -139,82 +140,60 @@ def _run(job: _Job, count: int, local: Accumulator, sums: DeviceSums | None) -> 
 _FIELDS = ("sum", "sum_sq", "count")
 
 
-def _render_jobs(jobs, acc: Accumulator, bar: Progress, wall0: float,
-                 should_stop, bar_offset: int = 0) -> tuple[bool, int]:
-    """Interleave the jobs' passes, the least advanced first; (partial?, samples done).
-    The bar shows bar_offset + the samples done here.
-
-    Each job accumulates in accumulators of its own, in the order of its pixel list, moved
-    out of `acc` at the start and back at the end: adding a pass to a scattered pixel list
-    in place costs about 5 times a contiguous add (numpy's fancy indexing), which is a third
-    of a sample's device time. The sums are the same float64 additions in the same order.
-    Where the device keeps the sums (every job's renderer has render_pass_sums and the jobs'
-    pixels are the accumulator's own indices), one copy of `acc` on the device serves all
-    the jobs, indexed by pixel: uploaded once and read back once, whatever the number of
-    jobs (a refined plan has dozens)."""
-    if jobs and all(j.renderer.sums_kernel is not None and j.slots is None for j in jobs):
-        return _render_jobs_on_device(jobs, acc, bar, wall0, should_stop, bar_offset)
-    index = [j.pixels if j.slots is None else j.slots for j in jobs]
-    local = []
-    for i in index:
-        a = Accumulator(len(i))
-        for name in _FIELDS:
-            getattr(a, name)[:] = getattr(acc, name)[i]
-        local.append(a)
-    done_samples = 0
-    partial = False
-    device_sums = [DeviceSums(j.renderer, a) if j.renderer.sums_kernel is not None else None
-                   for j, a in zip(jobs, local)]
-    while True:
-        live = [k for k, j in enumerate(jobs) if j.done < j.spp]
-        if not live:
-            break
-        k = min(live, key=lambda k: (jobs[k].done / jobs[k].spp, jobs[k].rid))
-        j = jobs[k]
-        done_samples += _run(j, min(j.pass_size, j.spp - j.done), local[k], device_sums[k])
-        shown = bar_offset + done_samples
-        bar.update(shown, shown / max(time.perf_counter() - wall0, 1e-9))
-        if should_stop is not None and should_stop() and any(j.done < j.spp for j in jobs):
-            partial = True
-            break
-    for d in device_sums:
-        if d is not None:
-            d.read_back()
-    for i, a in zip(index, local):
-        for name in _FIELDS:
-            getattr(acc, name)[i] = getattr(a, name)
-        acc.nonfinite += a.nonfinite
-    return partial, done_samples
-
-
 def _next_job(jobs) -> int | None:
     """The least advanced unfinished job (by share of its samples, then region id)."""
     live = [k for k, j in enumerate(jobs) if j.done < j.spp]
     return min(live, key=lambda k: (jobs[k].done / jobs[k].spp, jobs[k].rid)) if live else None
 
 
-def _render_jobs_on_device(jobs, acc: Accumulator, bar: Progress, wall0: float, should_stop,
-                           bar_offset: int) -> tuple[bool, int]:
-    """_render_jobs with the whole accumulator on the device (render_pass_sums by pixel)."""
-    sums = DeviceSums(jobs[0].renderer, acc)
-    done_samples, partial = 0, False
+def _render_jobs(jobs, acc: Accumulator, bar: Progress, wall0: float,
+                 should_stop, bar_offset: int = 0) -> tuple[bool, int]:
+    """Interleave the jobs' passes, the least advanced first; (partial?, samples done).
+    The bar shows bar_offset + the samples done here.
+
+    Where the device keeps the sums (every job's renderer has render_pass_sums and the jobs'
+    pixels are the accumulator's own indices), one copy of `acc` on the device serves all
+    the jobs, indexed by pixel: uploaded once and read back once, whatever the number of
+    jobs. Otherwise each job accumulates in accumulators of its own, in the order of its
+    pixel list, moved out of `acc` at the start and back at the end: adding a pass to a
+    scattered pixel list in place costs about 5 times a contiguous add (numpy's fancy
+    indexing), which is a third of a sample's device time. The sums are the same float64
+    additions in the same order either way."""
+    shared = bool(jobs) and all(j.renderer.sums_kernel is not None and j.slots is None
+                                for j in jobs)
+    if shared:
+        index = None
+        local = [acc] * len(jobs)
+        device_sums = [DeviceSums(jobs[0].renderer, acc)] * len(jobs)
+    else:
+        index = [j.pixels if j.slots is None else j.slots for j in jobs]
+        local = []
+        for i in index:
+            a = Accumulator(len(i))
+            for name in _FIELDS:
+                getattr(a, name)[:] = getattr(acc, name)[i]
+            local.append(a)
+        device_sums = [DeviceSums(j.renderer, a) if j.renderer.sums_kernel is not None
+                       else None for j, a in zip(jobs, local)]
+    done_samples = 0
+    partial = False
     while (k := _next_job(jobs)) is not None:
         j = jobs[k]
-        count = min(j.pass_size, j.spp - j.done)
-        t0 = time.perf_counter()
-        done_samples += j.pass_samples(count)
-        res = j.renderer.run_pass_sums(sums, j.seed, j.done, count, j.pixels, ranges=j.ranges)
-        j.seconds += time.perf_counter() - t0
-        j.kernel_seconds += res.kernel_seconds
-        j.shadow_rays += res.shadow_rays
-        j.done += count
-        j.passes += 1
+        done_samples += _run(j, min(j.pass_size, j.spp - j.done), local[k], device_sums[k],
+                             by_item=not shared)
         shown = bar_offset + done_samples
         bar.update(shown, shown / max(time.perf_counter() - wall0, 1e-9))
         if should_stop is not None and should_stop() and any(x.done < x.spp for x in jobs):
             partial = True
             break
-    sums.read_back()
+    for d in device_sums[:1] if shared else device_sums:
+        if d is not None:
+            d.read_back()
+    if not shared:
+        for i, a in zip(index, local):
+            for name in _FIELDS:
+                getattr(acc, name)[i] = getattr(a, name)
+            acc.nonfinite += a.nonfinite
     return partial, done_samples
 
 
@@ -623,7 +602,7 @@ def render_selective(scene: Scene, plan: Plan | str | os.PathLike, seed: int = 0
         rec.update(spp=js[0].done if js else rec["spp_requested"],
                    spp_min=int(counts.min()), spp_max=int(counts.max()),
                    mean_spp=float(counts.mean()),
-                   samples=int(acc.count[pixels].sum()) if js else 0,
+                   samples=int(counts.sum()) if js else 0,
                    kernel_seconds=sum(j.kernel_seconds for j in js),
                    seconds=sum(j.seconds for j in js),
                    shadow_rays_traced=sum(j.shadow_rays for j in js),
@@ -671,7 +650,7 @@ def _refine(plan: Plan, jobs: list, acc: Accumulator, stats: dict, groups: dict,
     cost = np.empty(len(rids))
     for k, rid in enumerate(rids):
         j = first[rid]
-        rendered = (j.done - j.start) * len(j.pixels)
+        rendered = j.rendered()
         # A region's own measurement where it is worth one; else the trial's estimate.
         cost[k] = j.kernel_seconds / rendered if rendered >= 4 * len(j.pixels) and \
             j.kernel_seconds > 0 else stats[rid][1]
