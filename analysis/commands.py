@@ -58,8 +58,8 @@ def _warn(text: str) -> None:
 # ---------------------------------------------------------------------------------- variance
 
 def cmd_variance(args) -> int:
-    from manylights.output import exr_metadata, write_json
-    from manylights.xmlscene import load_scene
+    from manylights.render.output import exr_metadata, write_json
+    from manylights.scene.mitsuba_xml import load_scene
 
     from . import plots, variance
     from .images import write_channels_exr, write_png8
@@ -169,9 +169,9 @@ def _parse_crop(text, width, height):
 
 
 def cmd_compare(args) -> int:
-    from manylights import estimators as est
-    from manylights.output import to_srgb8, write_json
-    from manylights.xmlscene import load_scene
+    from manylights.lights import registry as est
+    from manylights.render.output import to_srgb8, write_json
+    from manylights.scene.mitsuba_xml import load_scene
 
     from . import compare, plots, raster, report
     from .images import write_csv, write_png8, write_text
@@ -313,7 +313,7 @@ def cmd_compare(args) -> int:
 
 def add_commands(subparsers) -> None:
     """Add the analysis subcommands to the `manylights` parser."""
-    from manylights.estimators import REGISTRY
+    from manylights.lights.registry import REGISTRY
 
     v = subparsers.add_parser(
         "variance", help="variance maps: per-pixel variance of the mean, across-runs variance",

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from manylights.scene import LIGHT_PARALLELOGRAM, Lights, Material, Scene
+from manylights.scene.model import LIGHT_PARALLELOGRAM, Lights, Material, Scene
 
 REFERENCE = "all"
 ALPHA = 0.01
@@ -30,7 +30,7 @@ def base_scene(width: int, height: int, spp: int, scale: float = 1.0,
                offset=(0.0, 0.0, 0.0), box: bool = True) -> Scene:
     """A floor ([-4, 4]^2 at y = 0, normal +y) seen from above and in front, all scaled by
     `scale` and moved by `offset`; a box on the floor when `box`."""
-    from manylights.xmlscene import parse_scene_string
+    from manylights.scene.mitsuba_xml import parse_scene_string
     s = float(scale)
     ox, oy, oz = map(float, offset)
     o = f'x="{ox:.17g}" y="{oy:.17g}" z="{oz:.17g}"'
@@ -173,8 +173,8 @@ def case_grazing(w, h, spp, quick):
 def case_all_occluded(w, h, spp, quick):
     """Every light enclosed in a closed black box (driver/generate.py, occluded = 1): the
     receiver gets no light at all, and the emitters are not seen, so the image is 0."""
-    from manylights.generate import ManyLightsSpec, many_lights_xml
-    from manylights.xmlscene import parse_scene_string
+    from manylights.scene.generate import ManyLightsSpec, many_lights_xml
+    from manylights.scene.mitsuba_xml import parse_scene_string
     text = many_lights_xml(ManyLightsSpec(lights=100, occluded=1.0, width=w, height=h, spp=spp,
                                           seed=17))
     s = parse_scene_string(text, "<stability:all-occluded>")
@@ -278,14 +278,14 @@ def z_bound(num_tests: int, alpha: float = ALPHA) -> float:
 
 
 def estimator_names() -> list[str]:
-    from manylights.estimators import REGISTRY
+    from manylights.lights.registry import REGISTRY
     return [REFERENCE] + sorted(n for n in REGISTRY if n != REFERENCE)
 
 
 def run_case(case: Case, estimators=None, quick: bool = False, width: int = 48,
              height: int = 36, spp: int | None = None, ref_spp: int | None = None,
              device: str | None = None, log=None) -> list[Row]:
-    from manylights.render import DeviceScene, Renderer, render
+    from manylights.render.renderer import DeviceScene, Renderer, render
     from .metrics import relmse
     spp = spp or case.spp
     ref_spp = ref_spp or case.ref_spp
@@ -366,7 +366,7 @@ def cmd_stability(args) -> int:
     import sys
     from pathlib import Path
     from manylights.errors import ManylightsError
-    from manylights.output import atomic_path, write_json
+    from manylights.render.output import atomic_path, write_json
     out = Path(args.output)
     if out.exists() and not out.is_dir():
         raise ManylightsError(f"{out}: not a folder")

@@ -1,4 +1,4 @@
-"""Time the host BVH builder (manylights.bvh.build_bvh) on random soups and a grid mesh.
+"""Time the host BVH builder (manylights.accel.bvh.build_bvh) on random soups and a grid mesh.
 
     python benchmarks/bvh_build.py [--sizes 10000 100000 1000000] [--repeat 3]
 
@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 
-from manylights.bvh import build_bvh
+from manylights.accel.bvh import build_bvh
 
 
 def uniform_soup(rng, n):

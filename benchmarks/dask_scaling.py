@@ -32,8 +32,8 @@ SCENE = ROOT / "scenes" / "cornell-36.xml"
 
 
 def _plain(spp: int, pass_size: int, repeats: int) -> dict:
-    from manylights.render import Renderer, render
-    from manylights.xmlscene import load_scene
+    from manylights.render.renderer import Renderer, render
+    from manylights.scene.mitsuba_xml import load_scene
     scene = load_scene(SCENE)
     r = Renderer(scene, "uniform")
     r.run_pass(0, 0, 1)  # warm-up: PoCL's work-group function
@@ -48,7 +48,7 @@ def _plain(spp: int, pass_size: int, repeats: int) -> dict:
 
 
 def _cluster(client, scene, spp, pass_size, repeats, in_flight=None) -> dict:
-    from manylights.distributed import render_distributed, warm_up
+    from manylights.render.distributed import render_distributed, warm_up
     warm_up(client, scene, "uniform")
     best = None
     for i in range(repeats):
@@ -101,7 +101,7 @@ def _print_sweep(rows, film):
 
 
 def _overhead_only(args, scene) -> int:
-    from manylights.distributed import open_cluster
+    from manylights.render.distributed import open_cluster
     with open_cluster("local:1") as client:
         client.wait_for_workers(1, timeout=60)
         rows = _sweep(client, _film(scene, args.film), args)
@@ -131,9 +131,9 @@ def main(argv=None) -> int:
         return 0
 
     os.environ.update({"POCL_MAX_PTHREAD_COUNT": "1", "POCL_CPU_MAX_CU_NUM": "1"})
-    from manylights.distributed import open_cluster
-    from manylights.render import Renderer
-    from manylights.xmlscene import load_scene
+    from manylights.render.distributed import open_cluster
+    from manylights.render.renderer import Renderer
+    from manylights.scene.mitsuba_xml import load_scene
     scene = load_scene(SCENE)
     k = args.pass_size or Renderer(scene, "uniform").default_pass_size()
 

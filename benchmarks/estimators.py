@@ -58,10 +58,10 @@ import numpy as np
 
 from manylights.analysis.metrics import relmse
 from manylights.errors import ManylightsError
-from manylights.generate import LAYOUTS, ManyLightsSpec, many_lights_xml
-from manylights.options import RenderOptions
-from manylights.render import DeviceScene, Renderer, render
-from manylights.xmlscene import parse_scene_string
+from manylights.scene.generate import LAYOUTS, ManyLightsSpec, many_lights_xml
+from manylights.render.options import RenderOptions
+from manylights.render.renderer import DeviceScene, Renderer, render
+from manylights.scene.mitsuba_xml import parse_scene_string
 
 ESTIMATORS = {
     "uniform": RenderOptions("uniform"),

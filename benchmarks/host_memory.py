@@ -1,6 +1,6 @@
 """Peak host memory per triangle and per light: loading a scene file, building its BVH and
 uploading it, building the light structures, for growing sizes; bytes per triangle and per
-light by a linear fit, beside the model manylights.memory uses to refuse scenes that cannot
+light by a linear fit, beside the model manylights.render.memory uses to refuse scenes that cannot
 fit.
 
     python benchmarks/host_memory.py [--quick] [--json OUT.json]
@@ -9,7 +9,7 @@ Each size is measured in fresh subprocesses, after the OpenCL context exists (it
 cost is not the scene's):
 - the peak resident memory (VmHWM, reset once the OpenCL context exists, so that the
   imports' and PoCL's start-up peaks do not hide the scene's), in a process without
-  tracemalloc, less the resident memory before the parse, after each stage — parsing the scene file (manylights.xmlscene.load_scene),
+  tracemalloc, less the resident memory before the parse, after each stage — parsing the scene file (manylights.scene.mitsuba_xml.load_scene),
   DeviceScene (the BVH build and the upload), DeviceScene.ensure_structures("alias",
   "tree") — which also counts what PoCL allocates outside Python (on a CPU device its
   buffers are host memory);
@@ -90,7 +90,7 @@ def make_scene_file(kind: str, size: int, folder: Path) -> Path:
         path = folder / "mesh.xml"
         path.write_text(MESH_SCENE.format(ply="mesh.ply"))
     else:
-        from manylights.generate import ManyLightsSpec, many_lights_xml
+        from manylights.scene.generate import ManyLightsSpec, many_lights_xml
         path = folder / "lights.xml"
         path.write_text(many_lights_xml(ManyLightsSpec(lights=size, seed=1, width=32, height=32)))
     return path
@@ -144,9 +144,9 @@ def _worker(path: str, traced: bool) -> dict:
     each stage, reset after the OpenCL start-up, less the resident memory then."""
     import gc
     import tracemalloc
-    from manylights.device import get_context
-    from manylights.render import DeviceScene
-    from manylights.xmlscene import load_scene
+    from manylights.render.device import get_context
+    from manylights.render.renderer import DeviceScene
+    from manylights.scene.mitsuba_xml import load_scene
     get_context()
 
     peak_reset = reset_peak_rss()
@@ -194,7 +194,7 @@ def _spawn(path: Path, traced: bool) -> dict:
 
 
 def measure(kind: str, size: int) -> dict:
-    from manylights.memory import estimate_scene_bytes
+    from manylights.render.memory import estimate_scene_bytes
     with tempfile.TemporaryDirectory(prefix="ml-mem-") as tmp:
         path = make_scene_file(kind, size, Path(tmp))
         traced = _spawn(path, True)
@@ -258,7 +258,7 @@ def run(quick: bool = False) -> dict:
              "memory (VmHWM, reset after the OpenCL start-up) less the resident memory before "
              "the parse, in a process without tracemalloc, and includes the parser's peak and "
              "PoCL's own copies of the buffers; 'model' is "
-             "manylights.memory.estimate_scene_bytes (host), which refuses scenes that cannot "
+             "manylights.render.memory.estimate_scene_bytes (host), which refuses scenes that cannot "
              "fit.",
              "Per light includes the light's two triangles of geometry (its share of the "
              "BVH), its parse from XML, the alias table and the light tree."]

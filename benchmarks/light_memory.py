@@ -4,8 +4,8 @@
 1. the scene: N square area lights facing down over a floor (as `manylights generate`
    places them, with the total light area of its 1,000-light scene), each light also two
    triangles of geometry, as the XML parser makes them;
-2. DeviceScene: the geometry BVH (manylights.bvh) and the upload of the scene's buffers;
-3. ensure_structures(("tree",)): the light tree (manylights.lighttree) and its upload;
+2. DeviceScene: the geometry BVH (manylights.accel.bvh) and the upload of the scene's buffers;
+3. ensure_structures(("tree",)): the light tree (manylights.lights.tree) and its upload;
 4. one render pass of 1 sample per pixel on a small film with the `tree` estimator.
 
     python benchmarks/light_memory.py [--lights 1000000] [--quick] [-o DIR]
@@ -43,9 +43,9 @@ STAGES = ("scene", "device_scene", "tree", "render")
 
 def many_lights_scene(n: int, seed: int = 1, total_area: float = 2.5):
     """A scene of n square lights (side sqrt(total_area / n)) over four decades of power above
-    a floor, made with the API: manylights.scene's arrays, no parser."""
-    from manylights.scene import LIGHT_PARALLELOGRAM, Lights, Material, Scene, Sensor
-    from manylights.transform import lookat
+    a floor, made with the API: manylights.scene.model's arrays, no parser."""
+    from manylights.scene.model import LIGHT_PARALLELOGRAM, Lights, Material, Scene, Sensor
+    from manylights.scene.transform import lookat
 
     rng = np.random.default_rng(seed)
     side = math.sqrt(total_area / n)
@@ -77,9 +77,9 @@ def _child(n: int, traced: bool) -> dict:
     """Run the stages in this process; what each cost."""
     import tracemalloc
 
-    from manylights.device import get_context
-    from manylights.options import RenderOptions
-    from manylights.render import DeviceScene, Renderer, render
+    from manylights.render.device import get_context
+    from manylights.render.options import RenderOptions
+    from manylights.render.renderer import DeviceScene, Renderer, render
 
     get_context()                                   # the OpenCL runtime is not the scene's
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024

@@ -1,4 +1,4 @@
-"""Time the host light-tree builder (manylights.lighttree.build_light_tree) on random lights
+"""Time the host light-tree builder (manylights.lights.tree.build_light_tree) on random lights
 and on an emissive mesh.
 
     python benchmarks/light_tree_build.py [--sizes 1000 10000 100000 1000000] [--repeat 3]
@@ -23,7 +23,7 @@ import numpy as np
 def random_lights(n, seed=0):
     """n lights in the unit cube: 40 % parallelograms, 40 % triangles, 20 % points, sides half
     the mean spacing, random orientations, power over 3 decades."""
-    from manylights.scene import Lights
+    from manylights.scene.model import Lights
     rng = np.random.default_rng(seed)
     kind = rng.choice([0, 1, 2], n, p=[0.4, 0.4, 0.2]).astype(np.int32)
     size = 0.5 * n ** (-1 / 3)
@@ -38,7 +38,7 @@ def random_lights(n, seed=0):
 
 def mesh_lights(n):
     """An emissive heightfield of about n triangles (2 k^2): coherent, varying normals."""
-    from manylights.scene import Lights
+    from manylights.scene.model import Lights
     k = max(1, int(round((n / 2) ** 0.5)))
     x, y = np.meshgrid(np.linspace(0, 1, k + 1), np.linspace(0, 1, k + 1), indexing="ij")
     z = 0.1 * np.sin(8 * x) * np.cos(6 * y)
@@ -55,7 +55,7 @@ SCENES = {"random lights": random_lights, "emissive mesh": mesh_lights}
 
 
 def one(scene, n, repeat):
-    from manylights.lighttree import build_light_tree
+    from manylights.lights.tree import build_light_tree
     lights = SCENES[scene](n)
     base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     best, cpu = np.inf, 0.0

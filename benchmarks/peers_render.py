@@ -59,10 +59,10 @@ from peers.quality import agreement, error_at  # noqa: E402
 from render_speed import find_libllvm  # noqa: E402
 
 from manylights.analysis.metrics import expected_relmse, relmse, time_to_target_detail  # noqa: E402
-from manylights.generate import ManyLightsSpec, many_lights_xml  # noqa: E402
-from manylights.options import RenderOptions  # noqa: E402
-from manylights.render import DeviceScene, Renderer, render  # noqa: E402
-from manylights.xmlscene import load_scene  # noqa: E402
+from manylights.scene.generate import ManyLightsSpec, many_lights_xml  # noqa: E402
+from manylights.render.options import RenderOptions  # noqa: E402
+from manylights.render.renderer import DeviceScene, Renderer, render  # noqa: E402
+from manylights.scene.mitsuba_xml import load_scene  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_PEER_PYTHON = "/work/bench-venv/bin/python"

@@ -9,7 +9,7 @@ heightfield of sums of sines) in an open box lit by 16 small ceiling lights.
 
 Rays are made once on the host with numpy, so both tracers trace identical batches:
 - primary: one camera ray per pixel and sample (pixel jittered by a seeded generator), as
-  cl/camera.cl makes them;
+  cl/render/camera.cl makes them;
 - shadow: from each primary hit (our closest hits) to a point sampled uniformly on a light
   chosen uniformly, as the renderer's next-event estimation traces them: the origin pushed
   off the surface by the renderer's epsilon along the normal facing the viewer, tmax short
@@ -17,7 +17,7 @@ Rays are made once on the host with numpy, so both tracers trace identical batch
   the point faces the light's emitting side (the renderer traces no others).
 Every ray has tmin 0 (Embree's python binding fixes tnear at 0).
 
-Ours: cl/trace_rays.cl, the renderer's intersect_closest / occluded over the DeviceScene's
+Ours: cl/accel/trace_rays.cl, the renderer's intersect_closest / occluded over the DeviceScene's
 buffers, one work-item per ray, in work-groups of the renderer's size; its time is the
 kernel's (OpenCL profiling events; the wall time of enqueue + read-back is in the JSON).
 Embree (PyPI `embreex`, `pip install embreex`) traces one ray at a time from one thread;
@@ -54,7 +54,7 @@ CORNELL = ROOT / "scenes" / "cornell-36.xml"
 RAY_RECORD_DTYPE = np.dtype([("o", "<f4", (3,)), ("tmin", "<f4"),
                              ("d", "<f4", (3,)), ("tmax", "<f4")])
 assert RAY_RECORD_DTYPE.itemsize == 32
-LOCAL_SIZE = 64            # the renderer's work-group size (manylights.render.LOCAL_SIZE)
+LOCAL_SIZE = 64            # the renderer's work-group size (manylights.render.renderer.LOCAL_SIZE)
 AGREEMENT_TARGET = 0.999   # share of rays both tracers must agree on
 TARGET_SHADOW_RATIO = 0.5  # issue 7: shadow rays/s per thread >= 0.5x Embree's per thread
 
@@ -98,7 +98,7 @@ def terrain_triangles(k: int) -> np.ndarray:
 def mesh_scene(num_triangles: int = 100_000, width: int = 256, height: int = 192):
     """The terrain of about num_triangles triangles in a box open towards the camera, under a
     4 x 4 grid of small ceiling lights facing down."""
-    from manylights.scene import LIGHT_PARALLELOGRAM, Lights, Material, Scene, Sensor
+    from manylights.scene.model import LIGHT_PARALLELOGRAM, Lights, Material, Scene, Sensor
     k = max(1, int(round((num_triangles / 2) ** 0.5)))
     parts = [terrain_triangles(k)]
     lo, hi, top = -1.0, 1.0, 1.5
@@ -135,7 +135,7 @@ def mesh_scene(num_triangles: int = 100_000, width: int = 256, height: int = 192
 
 def load_cornell(width: int, height: int):
     """cornell-36 with its film resized (square pixels: the field of view is along y)."""
-    from manylights.xmlscene import load_scene
+    from manylights.scene.mitsuba_xml import load_scene
     scene = load_scene(CORNELL)
     scene.sensor.width, scene.sensor.height = width, height
     return scene
@@ -151,9 +151,9 @@ def ray_records(o, d, tmin, tmax) -> np.ndarray:
 
 
 def camera_rays(scene, spp: int, seed: int) -> np.ndarray:
-    """spp jittered camera rays per pixel, computed as cl/camera.cl does (in float64, then
+    """spp jittered camera rays per pixel, computed as cl/render/camera.cl does (in float64, then
     stored as float32)."""
-    from manylights.buffers import camera_record
+    from manylights.render.records import camera_record
     cam = camera_record(scene.sensor)[0]
     w, h = int(cam["width"]), int(cam["height"])
     rng = np.random.default_rng(seed)
@@ -170,7 +170,7 @@ def camera_rays(scene, spp: int, seed: int) -> np.ndarray:
 
 
 def ray_epsilon(p: np.ndarray) -> np.ndarray:
-    """cl/nee.cl's relative ray epsilon, 1e-5 (1 + max |p_i|)."""
+    """cl/integrators/nee.cl's relative ray epsilon, 1e-5 (1 + max |p_i|)."""
     return 1e-5 * (1.0 + np.abs(p).max(axis=1))
 
 
@@ -180,7 +180,7 @@ def shadow_rays(scene, primary: np.ndarray, t: np.ndarray, tri: np.ndarray,
     point on a light chosen uniformly, the point uniform on the light (area lights: by area;
     point lights: the point), kept where the renderer would trace them, and made as it makes
     them."""
-    from manylights.scene import LIGHT_PARALLELOGRAM, LIGHT_TRIANGLE
+    from manylights.scene.model import LIGHT_PARALLELOGRAM, LIGHT_TRIANGLE
     lights = scene.lights
     hit = np.isfinite(t)
     o = primary["o"][hit].astype(np.float64)
@@ -206,7 +206,7 @@ def shadow_rays(scene, primary: np.ndarray, t: np.ndarray, tri: np.ndarray,
         wi /= dist[:, None]
     ln = lights.normal[li]
     area = kind != 2
-    # As cl/nee.cl's visible(): from the lifted origin, aimed at the light point.
+    # As cl/integrators/nee.cl's visible(): from the lifted origin, aimed at the light point.
     to = x - origin
     length = np.linalg.norm(to, axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -220,19 +220,19 @@ def shadow_rays(scene, primary: np.ndarray, t: np.ndarray, tri: np.ndarray,
 # Tracers
 
 def trace_program_files(common_head) -> tuple[str, ...]:
-    """The render program's common files up to bvh.cl, then cl/trace_rays.cl: the files after
-    bvh.cl (lights, estimator contract, next-event estimation) need an estimator to link."""
+    """The render program's common files up to accel/bvh.cl, then cl/accel/trace_rays.cl: the files after
+    accel/bvh.cl (lights, estimator contract, next-event estimation) need an estimator to link."""
     head = list(common_head)
-    return tuple(head[:head.index("bvh.cl") + 1]) + ("trace_rays.cl",)
+    return tuple(head[:head.index("accel/bvh.cl") + 1]) + ("accel/trace_rays.cl",)
 
 
 class PoclTracer:
-    """cl/trace_rays.cl over a DeviceScene's buffers."""
+    """cl/accel/trace_rays.cl over a DeviceScene's buffers."""
 
     def __init__(self, scene, device: str | None = None):
         import pyopencl as cl
-        from manylights.kernels import COMMON_HEAD, ProgramSpec, build
-        from manylights.render import DeviceScene
+        from manylights.render.program import COMMON_HEAD, ProgramSpec, build
+        from manylights.render.renderer import DeviceScene
         self.cl = cl
         self.ds = DeviceScene(scene, device)
         self.ctx, self.queue = self.ds.ctx, self.ds.queue

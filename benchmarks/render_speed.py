@@ -81,8 +81,8 @@ def run_mitsuba(spp: int, repeats: int) -> dict:
 
 
 def run_ours(spp: int, repeats: int) -> dict:
-    from manylights.render import Renderer, render
-    from manylights.xmlscene import load_scene
+    from manylights.render.renderer import Renderer, render
+    from manylights.scene.mitsuba_xml import load_scene
     scene = load_scene(SCENE)
     r = Renderer(scene, "uniform")
     render(scene, spp=1, renderer=r)  # warm-up: machine code for this local size

@@ -42,14 +42,14 @@ from pathlib import Path
 
 import numpy as np
 
-from manylights.allocation import option_label
+from manylights.selective.allocation import option_label
 from manylights.analysis.metrics import expected_relmse, relmse, time_to_target_detail
-from manylights.options import RenderOptions
-from manylights.regions import load_plan
-from manylights.render import DeviceScene, Renderer, render
-from manylights.scene import LIGHT_PARALLELOGRAM, Lights, Scene
-from manylights.selective import render_adaptive, render_selective
-from manylights.xmlscene import load_scene
+from manylights.render.options import RenderOptions
+from manylights.selective.plan import load_plan
+from manylights.render.renderer import DeviceScene, Renderer, render
+from manylights.scene.model import LIGHT_PARALLELOGRAM, Lights, Scene
+from manylights.selective.render import render_adaptive, render_selective
+from manylights.scene.mitsuba_xml import load_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 PLANS = ROOT / "scenes" / "plans"
@@ -108,7 +108,7 @@ REF_ESTIMATOR, REF_SPP, REF_SEED = "ris", 4096, 1000
 
 def reference(name: str, scene: Scene, spp: int, cache: Path | None):
     """The reference render's mean, from the cache when the same program made it."""
-    from manylights.kernels import render_program_spec
+    from manylights.render.program import render_program_spec
     key = render_program_spec(scene, REF_ESTIMATOR).cache_key()
     path = cache / f"{name}-{scene.sensor.width}x{scene.sensor.height}-{REF_ESTIMATOR}-" \
                    f"{spp}-{REF_SEED}-{key}.npz" if cache else None

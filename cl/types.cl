@@ -1,10 +1,10 @@
 /* Struct layouts shared by every kernel. Each stored struct is mirrored by a numpy dtype in
- * manylights/buffers.py, and tests/test_layouts.py checks both against the device's sizeof
+ * manylights/render/records.py, and tests/test_layouts.py checks both against the device's sizeof
  * and offsetof. Stored vectors are float[3] (never float3, whose size is 16 bytes) and are
  * loaded with vload3. */
 
 
-/* The BVH, four children a node (manylights/wide_bvh.py): child k's box is
+/* The BVH, four children a node (manylights/accel/wide_bvh.py): child k's box is
  * bounds[axis][0 = min, 1 = max][k], so one float4 slab test checks all four. child[k] >= 0 is
  * an interior node, EMPTY_CHILD no child, and any other negative value a leaf of packets,
  * -1 - (first_packet * 8 + packets - 1). */

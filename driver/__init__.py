@@ -2,4 +2,4 @@
 
 __version__ = "0.1.0"
 
-from .errors import ManylightsError, SceneError  # noqa: E402,F401
+from manylights.errors import ManylightsError, SceneError  # noqa: E402,F401

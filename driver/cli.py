@@ -8,8 +8,8 @@ import signal
 import sys
 from pathlib import Path
 
-from . import __version__
-from .errors import ManylightsError
+from manylights import __version__
+from manylights.errors import ManylightsError
 
 EXIT_USAGE = 2
 
@@ -47,9 +47,9 @@ class StopFlag:
 
 
 def cmd_render(args) -> int:
-    from .output import write_exr, write_json, write_png
-    from .render import render
-    from .xmlscene import load_scene
+    from manylights.render.output import write_exr, write_json, write_png
+    from manylights.render.renderer import render
+    from manylights.scene.mitsuba_xml import load_scene
 
     if args.spp is not None and args.spp < 1:
         raise ManylightsError(f"--spp must be at least 1 (got {args.spp})")
@@ -82,21 +82,21 @@ def cmd_render(args) -> int:
         args.seed = 0
     plan = None
     if args.regions:
-        from .regions import load_plan
+        from manylights.selective.plan import load_plan
         plan = load_plan(args.regions)
     stop = StopFlag()
     stop.install()
     common = dict(seed=args.seed, device=args.device, progress=not args.quiet, should_stop=stop,
                   pass_size=args.pass_size)
     if plan is not None:
-        from .selective import render_selective
+        from manylights.selective.render import render_selective
         result = render_selective(scene, plan, spp=args.spp, options=options, **common)
     elif args.adaptive is not None:
-        from .selective import render_adaptive
+        from manylights.selective.render import render_adaptive
         result = render_adaptive(scene, args.adaptive, options, pilot_spp=args.pilot_spp,
                                  max_spp=args.spp, **common)
     elif getattr(args, "cluster", None):
-        from .distributed import render_distributed
+        from manylights.render.distributed import render_distributed
         more = {} if resume is None else dict(accumulator=resume[0],
                                               start_sample=resume[1]["next_sample"])
         result = render_distributed(scene, options, spp=args.spp, cluster=args.cluster,
@@ -110,14 +110,14 @@ def cmd_render(args) -> int:
     meta = result.metadata
     region = getattr(result, "region", None)
     if region is not None:
-        from .selective import region_attributes
+        from manylights.selective.render import region_attributes
         write_exr(out, result, {"region": region}, region_attributes(result))
     else:
         _write_exr_resumable(out, result, args, options)
     if not args.no_png:
         rgb = result.mean
         if args.png_overlay:
-            from .regions import overlay_borders
+            from manylights.selective.plan import overlay_borders
             rgb = overlay_borders(rgb, region, args.exposure)
         write_png(png, rgb, args.exposure, {f"manylights:{k}": meta[k] for k in
                                             ("scene", "estimator", "spp", "seed")})
@@ -146,7 +146,7 @@ def _scene_identity(args) -> str:
 def _load_resume(args, options, scene):
     """(Accumulator, record) of the partial render args.resume, checked against this run;
     sets args.seed and args.spp from it where they are not given."""
-    from .output import RESUME_ATTRIBUTE, read_accumulators, read_exr
+    from manylights.render.output import RESUME_ATTRIBUTE, read_accumulators, read_exr
     src = Path(args.resume)
     if not src.is_file():
         raise ManylightsError(f"{src}: no such file to resume")
@@ -180,7 +180,7 @@ def _load_resume(args, options, scene):
 def _write_exr_resumable(out: Path, result, args, options) -> None:
     """The EXR; for a partial render first the float64 accumulators beside it (sidecar .npz,
     named in the EXR), so that `--resume` can continue it bit for bit."""
-    from .output import RESUME_ATTRIBUTE, resume_path, write_accumulators, write_exr
+    from manylights.render.output import RESUME_ATTRIBUTE, resume_path, write_accumulators, write_exr
     side = resume_path(out)
     meta = result.metadata
     if result.partial and getattr(result, "accumulator", None) is not None:
@@ -197,7 +197,7 @@ def _write_exr_resumable(out: Path, result, args, options) -> None:
 
 
 def cmd_devices(args) -> int:
-    from .device import describe, list_devices, select_device
+    from manylights.render.device import describe, list_devices, select_device
     default = select_device(None)
     for p, d in list_devices():
         mark = "*" if (p.int_ptr, d.int_ptr) == (default[0].int_ptr, default[1].int_ptr) else " "
@@ -222,7 +222,7 @@ def add_render_options(p) -> None:
 
 def render_options(args, estimator: str | None = None):
     """The RenderOptions the flags of add_render_options ask for (estimator: --estimator's)."""
-    from .options import RenderOptions
+    from manylights.render.options import RenderOptions
     return RenderOptions(estimator=estimator or args.estimator, integrator=args.integrator,
                          max_depth=args.max_depth, mis=args.mis == "on",
                          shadow_rays=args.shadow_rays, candidates=args.candidates,
@@ -237,7 +237,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .estimators import REGISTRY
+    from manylights.lights.registry import REGISTRY
     ap = _Parser(prog="manylights", description=(
         "A many-light renderer: which light gets the shadow ray, and what each answer costs."))
     ap.add_argument("--version", action="version", version=f"manylights {__version__}")
@@ -281,9 +281,9 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("devices", help="list OpenCL devices (* marks the default)")
     d.set_defaults(func=cmd_devices)
 
-    from .generate import add_command as add_generate
+    from manylights.scene.generate import add_command as add_generate
     add_generate(sub)
-    from .analysis.commands import add_commands
+    from manylights.analysis.commands import add_commands
     add_commands(sub)
     return ap
 

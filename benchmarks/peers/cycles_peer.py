@@ -131,8 +131,8 @@ def _load(req):
     import bpy
     import mathutils
     import numpy as np
-    from manylights.scene import LIGHT_POINT
-    from manylights.xmlscene import load_scene
+    from manylights.scene.model import LIGHT_POINT
+    from manylights.scene.mitsuba_xml import load_scene
 
     t0 = time.perf_counter()
     scene = load_scene(req["scene"], defines=req.get("defines") or None)

@@ -71,8 +71,8 @@ def _vec(v) -> str:
 def _load(req):
     import numpy as np
     import pyluxcore
-    from manylights.scene import LIGHT_POINT
-    from manylights.xmlscene import load_scene
+    from manylights.scene.model import LIGHT_POINT
+    from manylights.scene.mitsuba_xml import load_scene
 
     t0 = time.perf_counter()
     scene = load_scene(req["scene"])

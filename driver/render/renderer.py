@@ -1,0 +1,504 @@
+"""Rendering: device buffers for a scene, passes of samples, float64 accumulation.
+
+A pass is (seed, first sample index, sample count, pixel list): any process holding the
+scene can render any pass, and the result depends only on those numbers.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import platform
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from manylights import __version__
+from manylights.lights import registry as est
+from manylights.render.accumulate import Accumulator
+from manylights.lights.alias import build_alias_table
+from manylights.render.records import camera_record, light_power, light_records, material_records
+from manylights.accel.bvh import build_bvh
+from manylights.render.device import get_context
+from manylights.errors import ManylightsError
+from manylights.render.program import build, render_program_spec
+from manylights.render.memory import check_pass_fits, check_scene_fits, device_memory_errors
+from manylights.render.options import RenderOptions
+from manylights.render.progress import Progress
+from manylights.scene.model import Scene
+from manylights.accel.wide_bvh import build_wide_bvh, slot_values
+
+LOCAL_SIZE = 64
+# Samples (pixels x spp, weighted by shadow rays per sample) one pass aims at: big enough to
+# keep the device busy, small enough for a responsive progress bar and Ctrl-C.
+SAMPLES_PER_PASS = 1 << 20
+
+
+# Buffers of the structures a program may read (placeholders where it does not), by name.
+STRUCTURE_BUFFERS = ("alias", "tree", "tree_trails", "emitter_packets", "emitter_nodes",
+                     "emitter_light")
+
+# Per work-item counters the kernel writes (cl/types.cl, struct Counters), in order.
+COUNTERS = ("shadow_rays", "dropped_zero_distance", "dropped_infinite_pdf")
+
+
+@dataclass
+class PassResult:
+    samples: np.ndarray     # (k, P, 3) float32, sample-major
+    shadow_rays: int
+    kernel_seconds: float
+    # Light samples dropped (contributing 0) because their density is undefined or overflows.
+    dropped: dict = field(default_factory=dict)
+
+
+# Pixel lists and sample ranges whose device copies a renderer keeps (more than a plan has
+# regions).
+PIXEL_BUFFERS_KEPT = 16
+# Scratch memory one pass may use for contribution-cdf's per-work-item CDFs.
+CDF_SCRATCH_BYTES = 256 << 20
+
+
+def light_structures(scene: Scene, names, bvh=None) -> dict[str, np.ndarray]:
+    """The host-built light structures the program reads (float64 builds, float32 records)."""
+    out = {}
+    if "alias" in names:
+        out["alias"] = build_alias_table(light_power(scene.lights))
+    if "emitters" in names:
+        from manylights.accel.wide_bvh import build_emitter_bvh
+        wide, light = build_emitter_bvh(scene.triangles, scene.tri_light,
+                                        build_bvh(scene.triangles) if bvh is None else bvh)
+        out["emitter_packets"], out["emitter_nodes"], out["emitter_light"] = (
+            wide.packets, wide.nodes, light)
+    if "tree" in names:
+        from manylights.lights.tree import build_light_tree
+        tree = build_light_tree(scene.lights)
+        out["tree"], out["tree_trails"] = tree.nodes, tree.trails
+    return out
+
+
+@device_memory_errors("uploading the scene")
+def _upload(ctx, a: np.ndarray):
+    import pyopencl as cl
+    a = np.ascontiguousarray(a)
+    if a.nbytes == 0:  # OpenCL refuses zero-size buffers
+        a = np.zeros(1, a.dtype)
+    return cl.Buffer(ctx, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR, hostbuf=a)
+
+
+class DeviceScene:
+    """A scene's buffers on one device: geometry in BVH order, materials, lights, camera, and
+    the light structures estimators need, each built on first use. Shared by the renderers
+    of the regions of one image, so the BVH is built once per scene."""
+
+    def __init__(self, scene: Scene, device: str | None = None):
+        self.scene = scene
+        self.ctx, self.queue, self.device_info = get_context(device)
+        check_scene_fits(scene.num_triangles, len(scene.lights), (), self.ctx)
+        t0 = time.perf_counter()
+        self.bvh = build_bvh(scene.triangles)
+        self.wide_bvh = wide = build_wide_bvh(self.bvh, scene.triangles)
+        self.bvh_seconds = time.perf_counter() - t0
+        slot = wide.slot_triangle
+        ctx = self.ctx
+        self.buffers = {
+            "tri_packets": _upload(ctx, wide.packets),
+            "tri_material": _upload(ctx, slot_values(slot, scene.tri_material, 0)),
+            "tri_light": _upload(ctx, slot_values(slot, scene.tri_light, -1)),
+            "nodes": _upload(ctx, wide.nodes),
+            "materials": _upload(ctx, material_records(scene)),
+            "lights": _upload(ctx, light_records(scene.lights)),
+            "camera": _upload(ctx, camera_record(scene.sensor)),
+        }
+        # The device has its copies; the host keeps the map from slots to triangles.
+        wide.packets = wide.nodes = None
+        self._dummy = _upload(ctx, np.zeros(1, np.int32))
+        self.structure_seconds = {}
+        self._built = set()
+        self._renderers: dict = {}
+
+    def renderer(self, options: "RenderOptions") -> "Renderer":
+        """The Renderer of `options` on this scene, made on first use and kept: the regions
+        and rounds of selective renders, and repeated renders, reuse its program, kernels
+        and buffers."""
+        options = options.validate()
+        r = self._renderers.get(options)
+        if r is None:
+            r = self._renderers[options] = Renderer(self.scene, options, device_scene=self)
+        return r
+
+    def structure(self, name: str):
+        """The buffer of light structure `name` ('alias', 'tree', 'tree_trails'), built on
+        first use; a placeholder when no estimator of this scene needs it."""
+        if name not in self.buffers:
+            return self._dummy
+        return self.buffers[name]
+
+    def ensure_structures(self, names) -> None:
+        missing = [n for n in names if n not in self.buffers and n not in self._built]
+        if not missing:
+            return
+        check_scene_fits(self.scene.num_triangles, len(self.scene.lights),
+                         [n for n in ("alias", "tree", "emitters")
+                          if n in missing or n in self.buffers or n in self._built],
+                         self.ctx)
+        t0 = time.perf_counter()
+        for k, a in light_structures(self.scene, missing, self.bvh).items():
+            self.buffers[k] = _upload(self.ctx, a)
+        for n in missing:
+            self._built.add(n)
+            self.structure_seconds[n] = time.perf_counter() - t0
+
+
+class Renderer:
+    """A scene on a device, ready to render passes with one set of RenderOptions."""
+
+    def __init__(self, scene: Scene, options: RenderOptions | str = "uniform",
+                 device: str | None = None, device_scene: DeviceScene | None = None):
+        import pyopencl as cl
+        if isinstance(options, str):
+            options = RenderOptions(estimator=options)
+        self.options = options.validate()
+        self.scene = scene
+        self.estimator = est.get(options.estimator)
+        self.spec = render_program_spec(scene, options)
+        if device_scene is None or device_scene.scene is not scene:
+            device_scene = DeviceScene(scene, device)
+        self.device_scene = ds = device_scene
+        self.ctx, self.queue, self.device_info = ds.ctx, ds.queue, ds.device_info
+        self.bvh, self.bvh_seconds = ds.bvh, ds.bvh_seconds
+        ds.ensure_structures(self.spec.structures)
+        self.buffers = dict(ds.buffers)
+        for name in STRUCTURE_BUFFERS:
+            self.buffers[name] = ds.structure(name)
+        self.num_emitter_triangles = int((np.asarray(scene.tri_light) >= 0).sum())
+        self.width = scene.sensor.width
+        self.height = scene.sensor.height
+        self.num_pixels = self.width * self.height
+        self.all_pixels = np.arange(self.num_pixels, dtype=np.uint32)
+        self._pixel_buffers = {}
+        # Work-items per launch: all of a pass's pixels, unless each needs scratch memory.
+        n_lights = max(len(scene.lights), 1)
+        if self.spec.has("CDF_SCRATCH"):
+            per_item = 4 * n_lights
+            self.max_items = max(LOCAL_SIZE, (CDF_SCRATCH_BYTES // per_item) // LOCAL_SIZE * LOCAL_SIZE)
+            with device_memory_errors("allocating contribution-cdf's scratch"):
+                self.buffers["cdf_scratch"] = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE,
+                                                        self.max_items * per_item)
+        else:
+            self.max_items = 1 << 30
+            self.buffers["cdf_scratch"] = ds.structure("none")
+
+        t0 = time.perf_counter()
+        self.program = build(self.ctx, self.spec)
+        self.kernel = cl.Kernel(self.program, "render_pass")
+        # Devices with doubles keep a full-frame render's sums themselves (cl/render/render.cl).
+        kernels = {k.function_name for k in self.program.all_kernels()}
+        self.sums_kernel = (cl.Kernel(self.program, "render_pass_sums")
+                            if "render_pass_sums" in kernels else None)
+        self.compile_seconds = time.perf_counter() - t0
+
+    @property
+    def shadow_rays_per_sample(self) -> int:
+        """Roughly the shadow rays per camera sample, for sizing passes."""
+        n = max(len(self.scene.lights), 1)
+        per_vertex = self.options.shadow_rays * (n if self.estimator.name == "all" else 1)
+        cost = {"contribution": n // 8, "contribution-cdf": n // 8,
+                "ris": self.options.candidates // 4}.get(self.estimator.name, 0)
+        depth = 1 if "INTEGRATOR_DIRECT" in self.spec.defines else 3
+        return max(1, (per_vertex + cost) * depth)
+
+    def default_pass_size(self, num_pixels: int | None = None) -> int:
+        n = num_pixels or self.num_pixels
+        return max(1, SAMPLES_PER_PASS // (n * self.shadow_rays_per_sample))
+
+    def _device_copy(self, a: np.ndarray):
+        """A read-only device copy of uint32 array `a`, kept for the arrays used most
+        recently (a selective render cycles through its regions' pixel lists and sample
+        ranges pass after pass). Keyed by the contents, not the address: an array changed in
+        place must not reuse a stale copy."""
+        import pyopencl as cl
+        key = hashlib.blake2b(a.tobytes(), digest_size=16).digest()
+        buf = self._pixel_buffers.pop(key, None)
+        if buf is None:
+            buf = cl.Buffer(self.ctx, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR,
+                            hostbuf=a)
+            while len(self._pixel_buffers) >= PIXEL_BUFFERS_KEPT:
+                self._pixel_buffers.pop(next(iter(self._pixel_buffers)))
+        self._pixel_buffers[key] = buf  # most recent last
+        return buf
+
+    def _pixels_buffer(self, pixels: np.ndarray | None):
+        """The device copy of a pixel list (default: all pixels) and its length."""
+        pixels = self.all_pixels if pixels is None else np.ascontiguousarray(pixels, np.uint32)
+        return self._device_copy(pixels), pixels.shape[0]
+
+    def _ranges_buffer(self, ranges: np.ndarray | None, n: int):
+        """The device copy of per-item sample ranges ((n, 2) uint32: first sample, end), or
+        None (a NULL argument: every item renders the pass's samples)."""
+        if ranges is None:
+            return None
+        ranges = np.ascontiguousarray(ranges, np.uint32)
+        if ranges.shape != (n, 2):
+            raise ValueError(f"ranges must be (pixels, 2), got {ranges.shape}")
+        return self._device_copy(ranges)
+
+    def _scene_args(self, pix_buf, item0, items, n, seed, sample0, count, ranges_buf=None):
+        b = self.buffers
+        return (b["tri_packets"], b["tri_material"], b["tri_light"], b["nodes"], b["materials"],
+                b["lights"], b["alias"], b["tree"], b["tree_trails"], b["cdf_scratch"],
+                b["emitter_packets"], b["emitter_nodes"], b["emitter_light"],
+                np.int32(self.scene.num_triangles), np.int32(len(self.scene.lights)),
+                np.int32(self.num_emitter_triangles),
+                b["camera"], pix_buf, np.uint32(item0), np.uint32(items), np.uint32(n),
+                np.uint32(seed), np.uint32(sample0), np.uint32(count), ranges_buf)
+
+    def _check_pass(self, seed, sample0, count):
+        if count < 1:
+            raise ValueError("a pass needs at least one sample")
+        if not (0 <= sample0 and sample0 + count <= 2**32 and 0 <= seed < 2**32):
+            raise ManylightsError("seed and sample indices must fit in 32 bits")
+
+    def _launch(self, kernel, n, args):
+        """Enqueue kernel over n work-items, in chunks of max_items; its events."""
+        import pyopencl as cl
+        events = []
+        for item0 in range(0, n, self.max_items):
+            items = min(self.max_items, n - item0)
+            kernel.set_args(*args(item0, items))
+            global_size = ((items + LOCAL_SIZE - 1) // LOCAL_SIZE) * LOCAL_SIZE
+            events.append(cl.enqueue_nd_range_kernel(self.queue, kernel, (global_size,),
+                                                     (LOCAL_SIZE,)))
+        return events
+
+    @device_memory_errors("rendering a pass")
+    def run_pass(self, seed: int, sample0: int, count: int,
+                 pixels: np.ndarray | None = None, ranges: np.ndarray | None = None
+                 ) -> PassResult:
+        """Samples sample0 .. sample0 + count - 1 of each pixel in `pixels` (default: all).
+        With `ranges` ((pixels, 2): first, end), pixel i's samples first_i + sample0 ..,
+        those before end_i (pass_counts); its slots past them in `samples` are zeros."""
+        import pyopencl as cl
+        self._check_pass(seed, sample0, count)
+        pix_buf, n = self._pixels_buffer(pixels)
+        ranges_buf = self._ranges_buffer(ranges, n)
+        check_pass_fits(count, n, self.ctx, per_pixel_bytes=4 * len(COUNTERS))
+        counters = np.empty((n, len(COUNTERS)), np.uint32)
+        if ranges_buf is None:
+            out = np.empty((count, n, 3), np.float32)
+            out_buf = cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY, out.nbytes)
+        else:
+            # The slots a ranged item does not render read back as zeros, not stale memory.
+            out = np.zeros((count, n, 3), np.float32)
+            out_buf = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE | cl.mem_flags.COPY_HOST_PTR,
+                                hostbuf=out)
+        counters_buf = cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY, counters.nbytes)
+        events = self._launch(self.kernel, n, lambda item0, items: self._scene_args(
+            pix_buf, item0, items, n, seed, sample0, count, ranges_buf) + (out_buf, counters_buf))
+        cl.enqueue_copy(self.queue, out, out_buf, wait_for=events)
+        return self._pass_result(events, counters, counters_buf, out)
+
+    @device_memory_errors("rendering a pass")
+    def run_pass_sums(self, sums: "DeviceSums", seed: int, sample0: int, count: int,
+                      pixels: np.ndarray | None = None, by_item: bool = False,
+                      ranges: np.ndarray | None = None) -> PassResult:
+        """As run_pass, the samples added to the device's sums instead (render_pass_sums), at
+        each pixel's index or, `by_item`, at its place in `pixels` (sums of len(pixels));
+        pixels default to all, in scanline order (Morton order measured no faster here). The
+        PassResult has no samples (an empty array); the non-finite ones are counted into the
+        accumulator as Accumulator.add would."""
+        import pyopencl as cl
+        self._check_pass(seed, sample0, count)
+        pix_buf, n = self._pixels_buffer(pixels)
+        ranges_buf = self._ranges_buffer(ranges, n)
+        counters = np.empty((n, len(COUNTERS)), np.uint32)
+        nonfinite = np.empty(n, np.uint32)
+        counters_buf = cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY, counters.nbytes)
+        events = self._launch(self.sums_kernel, n, lambda item0, items: self._scene_args(
+            pix_buf, item0, items, n, seed, sample0, count, ranges_buf) + (
+            sums.sum, sums.sum_sq, sums.count, sums.nonfinite, counters_buf, np.uint32(by_item)))
+        cl.enqueue_copy(self.queue, nonfinite, sums.nonfinite, wait_for=events)
+        res = self._pass_result(events, counters, counters_buf, np.zeros((0, n, 3), np.float32))
+        sums.acc.nonfinite += int(nonfinite.sum(dtype=np.int64))
+        return res
+
+    def _pass_result(self, events, counters, counters_buf, samples) -> PassResult:
+        """Wait for a pass's launches; its counters' totals and kernel seconds."""
+        import pyopencl as cl
+        cl.enqueue_copy(self.queue, counters, counters_buf, wait_for=events)
+        self.queue.finish()
+        kernel_seconds = sum((ev.profile.end - ev.profile.start) * 1e-9 for ev in events)
+        totals = counters.sum(axis=0, dtype=np.int64)
+        return PassResult(samples, int(totals[0]), kernel_seconds,
+                          {name: int(v) for name, v in zip(COUNTERS[1:], totals[1:])})
+
+
+def pass_counts(ranges: np.ndarray, sample0: int, count: int) -> np.ndarray:
+    """Samples each item of a pass with per-item `ranges` renders (cl/render/render.cl's
+    pass_samples): those of first + sample0 .. first + sample0 + count - 1 before end."""
+    first = ranges[:, 0].astype(np.int64) + sample0
+    return np.clip(ranges[:, 1].astype(np.int64) - first, 0, count)
+
+
+class DeviceSums:
+    """A full-frame render's float64 accumulators on the device (render_pass_sums adds to
+    them), uploaded from and read back into an Accumulator."""
+
+    def __init__(self, renderer: "Renderer", acc: Accumulator):
+        import pyopencl as cl
+        mf = cl.mem_flags
+        ctx = renderer.ctx
+        with device_memory_errors("allocating the accumulators"):
+            self.sum = cl.Buffer(ctx, mf.READ_WRITE | mf.COPY_HOST_PTR,
+                                 hostbuf=np.ascontiguousarray(acc.sum))
+            self.sum_sq = cl.Buffer(ctx, mf.READ_WRITE | mf.COPY_HOST_PTR,
+                                    hostbuf=np.ascontiguousarray(acc.sum_sq))
+            self.count = cl.Buffer(ctx, mf.READ_WRITE | mf.COPY_HOST_PTR,
+                                   hostbuf=acc.count.astype(np.uint64))
+            self.nonfinite = cl.Buffer(ctx, mf.READ_WRITE, 4 * acc.num_pixels)
+        self.acc = acc
+        self.queue = renderer.queue
+
+    def read_back(self) -> Accumulator:
+        import pyopencl as cl
+        count = np.empty(self.acc.num_pixels, np.uint64)
+        cl.enqueue_copy(self.queue, self.acc.sum, self.sum)
+        cl.enqueue_copy(self.queue, self.acc.sum_sq, self.sum_sq)
+        cl.enqueue_copy(self.queue, count, self.count)
+        self.queue.finish()
+        self.acc.count[:] = count
+        return self.acc
+
+
+@dataclass
+class RenderResult:
+    mean: np.ndarray          # (H, W, 3) float64
+    variance: np.ndarray      # (H, W, 3) float64, variance of the pixel mean
+    samples: np.ndarray       # (H, W) int64 samples accumulated per pixel
+    metadata: dict = field(default_factory=dict)
+    # The float64 accumulators (for resuming a partial render: output.write_accumulators).
+    accumulator: Accumulator | None = field(default=None, repr=False, compare=False)
+
+    @property
+    def partial(self) -> bool:
+        return bool(self.metadata.get("partial", False))
+
+
+def render(scene: Scene, options: RenderOptions | str = "uniform", spp: int | None = None,
+           seed: int = 0,
+           pass_size: int | None = None, device: str | None = None,
+           renderer: Renderer | None = None, progress: bool = False,
+           should_stop=None, accumulator: Accumulator | None = None,
+           start_sample: int = 0, device_sums: bool | None = None) -> RenderResult:
+    """Render `spp` samples per pixel (default: the scene's) in passes.
+
+    `should_stop()` is asked after every pass; when it says yes, the render ends there and
+    its result is marked partial. Resuming: `accumulator` holds samples 0 .. start_sample - 1
+    of every pixel (same scene, options and seed); the render adds start_sample .. spp - 1 to
+    it, so the result is bit for bit that of an uninterrupted render.
+
+    `device_sums`: keep the sums on the device (render_pass_sums) rather than copying every
+    sample to the host; the same image bit for bit. Default: where the device has doubles."""
+    wall0 = time.perf_counter()
+    spp = scene.sensor.spp if spp is None else int(spp)
+    if spp < 1:
+        raise ManylightsError(f"spp must be at least 1 (got {spp})")
+    if spp > 2**32:  # sample indices are 32-bit: fail now, not after 2^32 samples
+        raise ManylightsError(f"spp must be at most 2^32 = {2**32} (got {spp})")
+    r = renderer or Renderer(scene, options, device)
+    k = pass_size or r.default_pass_size()
+    if accumulator is None:
+        if start_sample != 0:
+            raise ManylightsError("resuming at a sample index needs the accumulators")
+        acc = Accumulator(r.num_pixels)
+    else:
+        acc = accumulator
+        if acc.num_pixels != r.num_pixels or not 0 <= start_sample < spp:
+            raise ManylightsError(f"cannot resume: {acc.num_pixels} pixels, next sample "
+                                  f"{start_sample}, for a {r.num_pixels}-pixel render of {spp} spp")
+    bar = Progress(spp, enabled=progress)
+    kernel_seconds = 0.0
+    shadow_rays = 0
+    dropped = dict.fromkeys(COUNTERS[1:], 0)
+    done = int(start_sample)
+    partial = False
+    if device_sums is None:
+        device_sums = r.sums_kernel is not None
+    elif device_sums and r.sums_kernel is None:
+        raise ManylightsError(f"{r.device_info} has no double precision for device sums")
+    sums = DeviceSums(r, acc) if device_sums else None
+    while done < spp:
+        count = min(k, spp - done)
+        if sums is not None:
+            res = r.run_pass_sums(sums, seed, done, count)
+        else:
+            res = r.run_pass(seed, done, count)
+            acc.add(res.samples)
+        kernel_seconds += res.kernel_seconds
+        shadow_rays += res.shadow_rays
+        for name, v in res.dropped.items():
+            dropped[name] += v
+        done += count
+        elapsed = time.perf_counter() - wall0
+        bar.update(done, done * r.num_pixels / max(elapsed, 1e-9))
+        if done < spp and should_stop is not None and should_stop():
+            partial = True
+            break
+    if sums is not None:
+        sums.read_back()
+    wall = time.perf_counter() - wall0
+    bar.close()
+    h, w = r.height, r.width
+    meta = run_record(scene, r.spec, r.options, spp_done=done, spp_requested=spp, seed=seed,
+                      pass_size=k, partial=partial, start_sample=start_sample, wall=wall,
+                      kernel_seconds=kernel_seconds, compile_seconds=r.compile_seconds,
+                      bvh_seconds=r.bvh_seconds, shadow_rays=shadow_rays, dropped=dropped,
+                      nonfinite=acc.nonfinite, device=str(r.device_info),
+                      device_version=r.device_info.version)
+    return RenderResult(acc.mean().reshape(h, w, 3), acc.variance_of_mean().reshape(h, w, 3),
+                        acc.count.reshape(h, w), meta, accumulator=acc)
+
+
+def run_record(scene: Scene, spec, options: RenderOptions, *, spp_done: int, spp_requested: int,
+               seed: int, pass_size: int, partial: bool, start_sample: int, wall: float,
+               kernel_seconds: float, compile_seconds: float, bvh_seconds: float,
+               shadow_rays: int, dropped: dict, nonfinite: int, device: str,
+               device_version: str) -> dict:
+    """The run record of a render (JSON, and EXR attributes), whichever process rendered it."""
+    w, h = scene.sensor.width, scene.sensor.height
+    samples_total = (spp_done - start_sample) * w * h
+    return {
+        "scene": scene.path or "<memory>",
+        "estimator": options.estimator,
+        "integrator": next(d[11:].lower() for d in spec.defines if d.startswith("INTEGRATOR_")),
+        "mis": spec.has("MIS"),
+        "options": options.as_dict(),
+        "notes": list(spec.notes),
+        "spp": spp_done,
+        "spp_requested": spp_requested,
+        "seed": seed,
+        "pass_size": pass_size,
+        "partial": partial,
+        "resumed_at": int(start_sample),
+        "seconds": wall,
+        "wall_seconds": wall,
+        "kernel_seconds": kernel_seconds,
+        "compile_seconds": compile_seconds,
+        "bvh_seconds": bvh_seconds,
+        "samples_per_second": samples_total / wall if wall > 0 else 0.0,
+        "shadow_rays": shadow_rays,
+        "shadow_rays_per_second": shadow_rays / wall if wall > 0 else 0.0,
+        "nonfinite_samples": nonfinite,
+        "dropped_light_samples": sum(dropped.values()),
+        **dropped,
+        "device": device,
+        "device_version": device_version,
+        "defines": " ".join(spec.options),
+        "kernel_cache_key": spec.cache_key(),
+        "num_lights": len(scene.lights),
+        "num_triangles": scene.num_triangles,
+        "skipped_degenerate_triangles": scene.skipped_degenerate,
+        "width": w,
+        "height": h,
+        "version": __version__,
+        "host": platform.node(),
+    }

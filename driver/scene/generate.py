@@ -1,0 +1,215 @@
+"""Procedural many-light scenes, written as Mitsuba 3 XML (so Mitsuba renders them too).
+
+A floor with a few boxes under N small square area lights, facing down with a random tilt,
+their powers log-uniform over `decades`; a share of them is enclosed in a closed box (every
+shape occludes from both sides), so their light never leaves it: what an unoccluded-power or
+unoccluded-contribution estimator spends on them is wasted.
+
+Two layouts of the lights (`layout`):
+- "volume": scattered through the volume y in [0.6, 2.5] above the floor, tilted by up to 30
+  degrees, the camera above and behind them, so camera rays and shadow rays cross the cloud
+  of lights: a ray's traversal visits more BVH nodes as N grows, whatever the estimator;
+- "ceiling": a hall lit by fixtures, in a thin layer (centres 0.1 deep) just under a ceiling at
+  y = 3, tilted by up to 10 degrees, the camera under the layer looking down at the floor and
+  boxes (every pixel of a 4:3 film sees the floor or a box), so rays meet light geometry only
+  where a shadow ray ends on its light or a BSDF ray crosses the thin layer. The lights must
+  fit under the ceiling: their total area at most its area, (2 extent)^2 (with side 0.05, up
+  to 25,600 lights); beyond, give `total_light_area`, which is what this layout is meant for.
+Both layouts draw the same random numbers in the same order, so for one seed the lights have
+the same x, z, powers, tints and enclosures; only their heights and tilts differ.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from manylights.errors import ManylightsError
+
+LAYOUTS = ("volume", "ceiling")
+CEILING_HEIGHT = 3.0      # the ceiling layout's ceiling plane, y
+CEILING_LAYER = 0.1       # depth of the layer of light centres under it
+CEILING_GAP = 0.01        # clearance between the ceiling and the highest point of a light or box
+CEILING_TILT = 10.0       # the ceiling layout's largest tilt from straight down, degrees
+VOLUME_HEIGHTS = (0.6, 2.5)
+VOLUME_TILT = 30.0
+
+
+@dataclass(frozen=True)
+class ManyLightsSpec:
+    lights: int = 1000
+    decades: float = 4.0          # light powers spread over this many decades
+    light_size: float = 0.05      # side of each square light
+    occluded: float = 0.0         # share of lights enclosed in a box
+    seed: int = 0
+    width: int = 128
+    height: int = 96
+    spp: int = 16
+    extent: float = 4.0           # lights and floor span [-extent, extent] in x and z
+    # When set, the lights' side is sqrt(total_light_area / lights) instead of light_size: the
+    # same total area (and, as always, the same total power) whatever N, so that the density
+    # of light geometry in the scene does not grow with N (scaling benchmarks).
+    total_light_area: float | None = None
+    layout: str = "volume"        # "volume" or "ceiling" (see the module docstring)
+
+    @property
+    def side(self) -> float:
+        """The side of each square light."""
+        if self.total_light_area is None:
+            return self.light_size
+        return math.sqrt(self.total_light_area / self.lights)
+
+    def validate(self) -> "ManyLightsSpec":
+        if not 1 <= self.lights <= 1_000_000:
+            raise ManylightsError(f"lights must be in 1..10^6 (got {self.lights})")
+        if not (0 <= self.decades <= 30 and math.isfinite(self.decades)):
+            raise ManylightsError(f"decades must be in 0..30 (got {self.decades})")
+        if self.total_light_area is not None and not (
+                math.isfinite(self.total_light_area) and self.total_light_area > 0):
+            raise ManylightsError(
+                f"total light area must be positive (got {self.total_light_area})")
+        if not (0 < self.side < self.extent):
+            raise ManylightsError(f"light size must be in (0, {self.extent}) (got {self.side})")
+        if not 0 <= self.occluded <= 1:
+            raise ManylightsError(f"occluded share must be in 0..1 (got {self.occluded})")
+        if self.layout not in LAYOUTS:
+            raise ManylightsError(
+                f"layout must be one of {', '.join(LAYOUTS)} (got {self.layout!r})")
+        ceiling_area = (2 * self.extent) ** 2
+        if self.layout == "ceiling" and self.lights * self.side ** 2 > ceiling_area:
+            raise ManylightsError(
+                f"ceiling layout: {self.lights} lights of side {self.side:g} (area "
+                f"{self.lights * self.side ** 2:g}) do not fit under the ceiling (area "
+                f"{ceiling_area:g}); give a total light area")
+        return self
+
+    def light_heights(self) -> tuple[float, float]:
+        """The range of the lights' centres' y. Under the ceiling, the layer sits low enough
+        that no light corner (at most half * sqrt(2) * sin(tilt) above its centre) nor
+        enclosing box (1.5 half above it) reaches the ceiling."""
+        if self.layout == "volume":
+            return VOLUME_HEIGHTS
+        top = CEILING_HEIGHT - CEILING_GAP - 0.75 * self.side
+        return top - CEILING_LAYER, top
+
+    @property
+    def max_tilt(self) -> float:
+        """The largest angle, in degrees, between a light's normal and straight down."""
+        return VOLUME_TILT if self.layout == "volume" else CEILING_TILT
+
+
+def _matrix(m: np.ndarray) -> str:
+    return " ".join(f"{v:.9g}" for v in m.reshape(-1))
+
+
+def _rotation_to(n: np.ndarray) -> np.ndarray:
+    """A rotation taking +z to the unit vector n (columns: tangent, bitangent, n)."""
+    a = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    t = np.cross(a, n)
+    t /= np.linalg.norm(t)
+    return np.stack([t, np.cross(n, t), n], axis=1)
+
+
+def many_lights_xml(spec: ManyLightsSpec) -> str:
+    spec.validate()
+    rng = np.random.default_rng(spec.seed)
+    n, e = spec.lights, spec.extent
+    centres = np.column_stack([rng.uniform(-e, e, n), rng.uniform(*spec.light_heights(), n),
+                               rng.uniform(-e, e, n)])
+    # Facing down, tilted by up to max_tilt.
+    tilt = np.radians(rng.uniform(0, spec.max_tilt, n))
+    azim = rng.uniform(0, 2 * math.pi, n)
+    normals = np.column_stack([np.sin(tilt) * np.cos(azim), -np.cos(tilt),
+                               np.sin(tilt) * np.sin(azim)])
+    # Radiance log-uniform over the decades, a warm-to-cool tint per light; normalised so the
+    # total power (sum of pi A L) is about 60 whatever N and the size: a floor irradiance of ~1.
+    scale = 10.0 ** rng.uniform(0, spec.decades, n)
+    scale *= 20.0 / (scale.sum() * spec.side ** 2)
+    tint = rng.uniform(0.6, 1.0, (n, 3))
+    radiance = scale[:, None] * tint
+    occluded = rng.random(n) < spec.occluded
+    half = spec.side / 2
+    if spec.layout == "volume":   # above and behind the cloud of lights
+        layout_note = ""
+        eye, target = f"0 {e * 1.1:.6g} {e * 1.9:.6g}", "0 0.3 0"
+    else:   # under the layer, pitched down ~35 degrees so that the frame (4:3) is all floor
+        layout_note = f", under a ceiling at y {CEILING_HEIGHT:g}"
+        eye, target = f"0 2.2 {e:.6g}", f"0 0 {e * 0.2:.6g}"
+
+    out = ['<scene version="3.0.0">',
+           f'  <!-- manylights generate: {n} lights, {spec.decades:g} decades of power, '
+           f'size {spec.side:g}, {occluded.sum()} enclosed (seed {spec.seed}){layout_note} -->',
+           '  <default name="hide_emitters" value="false"/>',
+           '  <integrator type="direct"><boolean name="hide_emitters" value="$hide_emitters"/></integrator>',
+           '  <sensor type="perspective">',
+           '    <float name="fov" value="55"/>',
+           '    <string name="fov_axis" value="x"/>',
+           f'    <transform name="to_world"><lookat origin="{eye}" '
+           f'target="{target}" up="0 1 0"/></transform>',
+           f'    <sampler type="independent"><integer name="sample_count" value="{spec.spp}"/></sampler>',
+           f'    <film type="hdrfilm"><integer name="width" value="{spec.width}"/>'
+           f'<integer name="height" value="{spec.height}"/><rfilter type="box"/></film>',
+           '  </sensor>',
+           '  <bsdf type="diffuse" id="floor"><rgb name="reflectance" value="0.7 0.7 0.7"/></bsdf>',
+           '  <bsdf type="diffuse" id="box"><rgb name="reflectance" value="0.6 0.45 0.3"/></bsdf>',
+           '  <bsdf type="diffuse" id="black"><rgb name="reflectance" value="0 0 0"/></bsdf>',
+           f'  <shape type="rectangle"><transform name="to_world"><rotate x="1" angle="-90"/>'
+           f'<scale value="{e * 1.5:.6g}"/></transform><ref id="floor"/></shape>']
+    if spec.layout == "ceiling":   # the floor's material, facing down, lit only by bounces
+        out.append(f'  <shape type="rectangle"><transform name="to_world"><rotate x="1" angle="90"/>'
+                   f'<scale value="{e * 1.5:.6g}"/><translate y="{CEILING_HEIGHT:g}"/></transform>'
+                   f'<ref id="floor"/></shape>')
+    for cx, cz, s in ((-1.2, 0.4, 0.5), (1.0, -0.8, 0.35), (0.2, 1.5, 0.25)):
+        out.append(f'  <shape type="cube"><transform name="to_world"><scale value="{s}"/>'
+                   f'<translate x="{cx}" y="{s}" z="{cz}"/></transform><ref id="box"/></shape>')
+    for i in range(n):
+        m = np.eye(4)
+        m[:3, :3] = _rotation_to(normals[i]) * half
+        m[:3, 3] = centres[i]
+        r = radiance[i]
+        out.append(f'  <shape type="rectangle"><transform name="to_world"><matrix value="{_matrix(m)}"/>'
+                   f'</transform><ref id="black"/><emitter type="area"><rgb name="radiance" '
+                   f'value="{r[0]:.6g} {r[1]:.6g} {r[2]:.6g}"/></emitter></shape>')
+        if occluded[i]:
+            c = centres[i]
+            out.append(f'  <shape type="cube"><transform name="to_world"><scale value="{half * 1.5:.6g}"/>'
+                       f'<translate x="{c[0]:.9g}" y="{c[1]:.9g}" z="{c[2]:.9g}"/></transform>'
+                       f'<ref id="black"/></shape>')
+    out.append("</scene>")
+    return "\n".join(out) + "\n"
+
+
+def add_command(subparsers) -> None:
+    g = subparsers.add_parser("generate", help="write a procedural many-light scene (Mitsuba XML)")
+    g.add_argument("-n", "--lights", type=int, default=1000, help="number of lights (1..10^6)")
+    g.add_argument("--decades", type=float, default=4.0, help="spread of light powers")
+    g.add_argument("--light-size", type=float, default=0.05, help="side of each square light")
+    g.add_argument("--total-light-area", type=float, default=None,
+                   help="the lights' total area, the side then sqrt(area / N) instead of "
+                        "--light-size (the same area at every N)")
+    g.add_argument("--layout", choices=LAYOUTS, default="volume",
+                   help="volume: lights scattered above the floor, the camera above them; "
+                        "ceiling: a thin layer under a ceiling, the camera below it")
+    g.add_argument("--occluded", type=float, default=0.0,
+                   help="share of lights enclosed in a box (0..1)")
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--width", type=int, default=128)
+    g.add_argument("--height", type=int, default=96)
+    g.add_argument("--spp", type=int, default=16)
+    g.add_argument("-o", "--output", required=True, help="scene file to write")
+    g.set_defaults(func=cmd_generate)
+
+
+def cmd_generate(args) -> int:
+    from manylights.render.output import atomic_path
+    spec = ManyLightsSpec(lights=args.lights, decades=args.decades, light_size=args.light_size,
+                          occluded=args.occluded, seed=args.seed, width=args.width,
+                          height=args.height, spp=args.spp,
+                          total_light_area=args.total_light_area, layout=args.layout)
+    text = many_lights_xml(spec)
+    with atomic_path(args.output) as tmp:
+        with open(tmp, "w", encoding="utf-8") as f:
+            f.write(text)
+    return 0

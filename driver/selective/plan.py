@@ -1,0 +1,737 @@
+"""Region maps and region tables: which pixels of one image get which estimator and budget.
+
+A region map is an H x W array of small integer ids (uint8, or uint16 past 255 ids); a plan's
+region table gives each id its own parameters (a `Region`): estimator, samples per pixel,
+integrator and maximum depth, shadow rays, RIS candidates and source, MIS, seed offset — or a
+constant colour that is the pixel's value with no rendering at all (the seed's "paint the
+left half red"). Maps come from
+
+- a mask image in any format OpenImageIO reads (`MaskMap`): grey values that are small
+  integers (0..63) are the ids themselves; otherwise every distinct colour is a region, its
+  id its rank in the sorted list of colours (so black, then darker, then white, ...);
+  `ids = "values"` or `"palette"` forces one reading;
+- shapes (`ShapesMap`): rectangles and discs with rings around a gaze point, painted in
+  order over a background id, in pixels or in fractions of the image;
+- a pilot render's variance map (`VarianceMap`): quantiles of the per-pixel relative
+  variance of the mean (`relative_variance`) cut the image into k regions, the lowest error
+  first (the pilot itself, and the trial of estimator candidates that may precede it, are
+  rendered by manylights.selective.render; manylights.selective.allocation decides from them);
+- an explicit numpy array, through the API.
+
+Image coordinates: x to the right, y down, pixel (x, y) covers [x, x+1) x [y, y+1) and is
+tested at its centre; a fraction is of the width (x) or the height (y, and radii).
+
+A plan is a TOML file (`load_plan`) or a `Plan` built in Python; the TOML format is in the
+README ("Selective rendering") and in the commented plans of scenes/plans/.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tomllib
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+
+import numpy as np
+
+from manylights.errors import ManylightsError
+from manylights.render.options import RenderOptions
+
+MAX_REGION_ID = 65535
+# Grey mask values up to this are read as region ids; above it a mask is a palette.
+MAX_DIRECT_GREY = 63
+# The constant of the relMSE denominator (DESIGN.md, "Measuring"), shared by the error
+# estimate that drives variance maps and adaptive sampling.
+REL_EPSILON = 1e-2
+# A variance map's allocation rounds (VarianceMap.rounds): each round is one more set of
+# launches and one more estimate of the image's variance.
+MAX_ROUNDS = 8
+
+# A region's estimator (or spp) chosen by the plan from a pilot: see VarianceMap.
+AUTO = "auto"
+
+# Region keys that are RenderOptions fields (None: inherit).
+OPTION_KEYS = ("estimator", "integrator", "max_depth", "mis", "shadow_rays", "candidates",
+               "ris_source", "rr_depth")
+
+
+@dataclass(frozen=True)
+class Region:
+    """One row of a region table. A field left None inherits from the render's options (the
+    CLI flags, or `options=` of render_selective) and `spp` from the render's spp (the
+    scene's by default). `spp = "auto"` takes a share of the plan's `budget` (variance maps
+    only); `estimator = "auto"` the best of the variance map's candidates on the region's
+    trial pixels (see VarianceMap). With `color` set the region is not rendered: its pixels
+    are that colour, with variance 0 and 0 samples."""
+    id: int
+    name: str | None = None
+    estimator: str | None = None
+    spp: int | str | None = None
+    integrator: str | None = None
+    max_depth: int | None = None
+    mis: bool | None = None
+    shadow_rays: int | None = None
+    candidates: int | None = None
+    ris_source: str | None = None
+    rr_depth: int | None = None
+    seed_offset: int = 0
+    color: tuple[float, float, float] | None = None
+
+    @property
+    def constant(self) -> bool:
+        return self.color is not None
+
+    def options(self, base: RenderOptions | None = None) -> RenderOptions:
+        """This region's RenderOptions: `base` with the fields this region sets."""
+        base = base or RenderOptions()
+        changes = {k: getattr(self, k) for k in OPTION_KEYS if getattr(self, k) is not None}
+        return replace(base, **changes).validate()
+
+
+@dataclass(frozen=True)
+class Rect:
+    """Pixels whose centre lies in [x0, x1) x [y0, y1) get `id`."""
+    x0: float
+    y0: float
+    x1: float
+    y1: float
+    id: int
+    units: str | None = None   # "fraction" or "pixels"; None: the map's
+
+
+@dataclass(frozen=True)
+class Disc:
+    """Rings around a gaze point: a pixel whose centre is at distance d from `center` gets
+    ids[i] for the first i with d < radii[i]; beyond the last radius it is left as it was.
+    Radii in pixels or fractions of the image height."""
+    center: tuple[float, float]
+    radii: tuple[float, ...]
+    ids: tuple[int, ...]
+    units: str | None = None
+
+
+@dataclass(frozen=True)
+class ShapesMap:
+    shapes: tuple = ()
+    background: int = 0
+    units: str = "fraction"
+
+
+@dataclass(frozen=True)
+class MaskMap:
+    path: str
+    ids: str = "auto"          # "auto", "values" or "palette"
+
+
+@dataclass(frozen=True)
+class VarianceMap:
+    """A pilot of `pilot_spp` samples per pixel, its relative variance of the mean smoothed
+    by a (2 smooth + 1)^2 box, cut at these quantiles into len(quantiles) + 1 regions, 0 the
+    lowest error.
+
+    `estimators`: candidates for the regions whose estimator is "auto", each an estimator
+    name or a dict of option keys ({"estimator": "ris", "candidates": 4}) over the plan's
+    default options. Before the pilot, each candidate renders `pilot_spp` samples of one
+    pixel in every `trial_stride` x `trial_stride` block (the trial); an auto region takes
+    the candidate with the lowest relative variance x seconds per sample on its trial
+    pixels. The pilot's estimator: `estimator` if set, else the trial's best over the whole
+    image, else the plan's default.
+
+    `rounds`: the budget of the regions whose spp is "auto" is spent in this many rounds, an
+    equal share of what the pilot left each. After each round but the last, every pixel's
+    relative variance is estimated again from all its samples (which a pilot of a few samples
+    per pixel estimates poorly), and the next round's samples go to the pixels of each
+    quantile of that estimate (smoothed with a radius one less than `smooth`, as each pixel
+    now has more samples of its own, but at least 1 if `smooth` is) as sqrt(a / c). A pixel
+    keeps its region and estimator: only its sample count changes.
+
+    `floor_share`: no "auto"-spp region gets fewer than this share of the budget per pixel
+    (a defensive allocation): a pilot of a few samples misses the rare bright paths of a
+    pixel (small or enclosed lights far off), calls it converged and would starve it; with a
+    quarter of the budget everywhere, relMSE is at most 4x uniform's whatever the estimate
+    (benchmarks/allocation_efficiency.py: on many-1000 it turns 1.6x uniform's samples at
+    equal error into 0.86x, and it helps the Cornell scenes a little too)."""
+    pilot_spp: int = 8
+    estimator: str | None = None
+    quantiles: tuple[float, ...] = (0.5, 0.9)
+    smooth: int = 1
+    estimators: tuple = ()
+    trial_stride: int = 4
+    rounds: int = 1
+    floor_share: float = 0.25
+
+    def __post_init__(self):
+        # Candidates as sorted (key, value) tuples: hashable, and equal when equal as dicts.
+        cands = tuple(tuple(sorted(({"estimator": c} if isinstance(c, str) else dict(c)).items()))
+                      if isinstance(c, (str, dict)) else tuple(c) for c in self.estimators)
+        object.__setattr__(self, "estimators", cands)
+        object.__setattr__(self, "quantiles", tuple(self.quantiles))
+
+    @property
+    def num_regions(self) -> int:
+        return len(self.quantiles) + 1
+
+    @property
+    def refine_smooth(self) -> int:
+        """The smoothing radius of the rounds after the first."""
+        return max(self.smooth - 1, min(self.smooth, 1))
+
+    def candidates(self, base: RenderOptions) -> list[tuple[dict, RenderOptions]]:
+        """Each candidate as (its keys, RenderOptions over `base`), in order, a candidate
+        whose options an earlier one already has dropped."""
+        out = []
+        for c in self.estimators:
+            o = replace(base, **dict(c)).validate()
+            if o not in [x for _, x in out]:
+                out.append((dict(c), o))
+        return out
+
+    def candidate_options(self, base: RenderOptions) -> list[RenderOptions]:
+        return [o for _, o in self.candidates(base)]
+
+
+@dataclass
+class Plan:
+    """A region table and where its map comes from (an array, a ShapesMap, a MaskMap, a
+    VarianceMap; None: every pixel is region 0). `budget`: mean samples per pixel of the
+    whole render, pilot included, shared by the regions whose spp is "auto"."""
+    regions: dict[int, Region] | list[Region]
+    map: object = None
+    budget: float | None = None
+    path: str | None = None
+    defaults: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if not isinstance(self.regions, dict):
+            table = {}
+            for r in self.regions:
+                if r.id in table:
+                    raise self.error(f"region.{r.id}", "region id given twice")
+                table[r.id] = r
+            self.regions = table
+        bad = sorted(set(self.defaults) - _DEFAULT_KEYS)
+        if bad:
+            raise self.error(f"default.{bad[0]}", "not a key regions inherit "
+                                                  f"(those are {', '.join(sorted(_DEFAULT_KEYS))})")
+        self.regions = {rid: r if r.constant else replace(r, **{
+            k: v for k, v in self.defaults.items() if getattr(r, k) is None})
+            for rid, r in self.regions.items()}
+        self.validate()
+
+    def default_options(self, base: RenderOptions | None = None) -> RenderOptions:
+        """The options a region with no keys of its own gets (what a pilot renders with,
+        unless a trial chooses); a default estimator "auto" leaves `base`'s."""
+        base = base or RenderOptions()
+        return replace(base, **{k: v for k, v in self.defaults.items()
+                                if k in OPTION_KEYS and not (k == "estimator" and v == AUTO)})
+
+    @property
+    def name(self) -> str:
+        return str(self.path) if self.path is not None else "<plan>"
+
+    def error(self, key: str, message: str) -> ManylightsError:
+        return ManylightsError(f"{self.name}: {key}: {message}")
+
+    def validate(self) -> "Plan":
+        if not self.regions:
+            raise self.error("region", "the plan has no regions")
+        for rid, r in self.regions.items():
+            key = f"region.{rid}"
+            if r.id != rid:
+                raise self.error(key, f"the table says id {r.id}")
+            _check_id(rid, self, key)
+            if r.estimator == AUTO:
+                if not (isinstance(self.map, VarianceMap) and self.map.estimators):
+                    raise self.error(f"{key}.estimator", '"auto" needs a variance map with '
+                                                         'estimators to choose from')
+            for k in OPTION_KEYS:
+                if getattr(r, k) is not None and not (k == "estimator" and r.estimator == AUTO):
+                    try:
+                        RenderOptions(**{k: getattr(r, k)}).validate()
+                    except (ManylightsError, TypeError) as e:
+                        raise self.error(f"{key}.{k}", str(e)) from None
+            if isinstance(r.spp, str):
+                if r.spp != "auto":
+                    raise self.error(f"{key}.spp", f"spp is a number or \"auto\" (got '{r.spp}')")
+                if not isinstance(self.map, VarianceMap) or self.budget is None:
+                    raise self.error(f"{key}.spp", '"auto" needs a variance map and a budget')
+            elif r.spp is not None and (not _is_int(r.spp) or r.spp < 1):
+                raise self.error(f"{key}.spp", f"spp must be at least 1 (got {r.spp})")
+            if r.color is not None:
+                c = tuple(r.color)
+                if len(c) != 3 or not all(_is_number(v) and math.isfinite(v) for v in c):
+                    raise self.error(f"{key}.color", f"a colour is three finite numbers (got {c})")
+            if not _is_int(r.seed_offset) or not 0 <= r.seed_offset < 2**32:
+                raise self.error(f"{key}.seed_offset", "a seed offset is an integer in 0..2^32-1")
+        if self.budget is not None and not (_is_number(self.budget) and self.budget > 0):
+            raise self.error("budget", f"the budget must be a positive number (got {self.budget})")
+        self._check_map_ids()
+        return self
+
+    def _check_map_ids(self) -> None:
+        m = self.map
+        if isinstance(m, ShapesMap):
+            if m.units not in UNITS:
+                raise self.error("map.units", f"units are {' or '.join(UNITS)} (got '{m.units}')")
+            self.require_ids([m.background], "map.background")
+            for i, s in enumerate(m.shapes):
+                key = f"map.shape[{i}]"
+                if s.units is not None and s.units not in UNITS:
+                    raise self.error(f"{key}.units",
+                                     f"units are {' or '.join(UNITS)} (got '{s.units}')")
+                if isinstance(s, Disc):
+                    if len(s.radii) != len(s.ids) or not s.radii:
+                        raise self.error(key, "a disc needs as many ids as radii (at least one)")
+                    if any(r <= 0 for r in s.radii) or list(s.radii) != sorted(set(s.radii)):
+                        raise self.error(f"{key}.radii", "radii must be positive and increasing")
+                    self.require_ids(s.ids, f"{key}.ids")
+                else:
+                    self.require_ids([s.id], f"{key}.id")
+        elif isinstance(m, VarianceMap):
+            if not _is_int(m.pilot_spp) or m.pilot_spp < 2:
+                raise self.error("map.variance.pilot_spp",
+                                 f"a pilot needs at least 2 samples per pixel (got {m.pilot_spp})")
+            q = list(m.quantiles)
+            if not q or any(not 0 < v < 1 for v in q) or q != sorted(set(q)):
+                raise self.error("map.variance.quantiles",
+                                 "quantiles must be increasing, strictly between 0 and 1")
+            if not _is_int(m.smooth) or not 0 <= m.smooth <= 8:
+                raise self.error("map.variance.smooth", "smooth is a radius in 0..8 pixels")
+            if m.estimator is not None:
+                try:
+                    RenderOptions(estimator=m.estimator).validate()
+                except ManylightsError as e:
+                    raise self.error("map.variance.estimator", str(e)) from None
+            if not _is_int(m.rounds) or not 1 <= m.rounds <= MAX_ROUNDS:
+                raise self.error("map.variance.rounds",
+                                 f"rounds must be in 1..{MAX_ROUNDS} (got {m.rounds})")
+            if not (_is_number(m.floor_share) and 0 <= m.floor_share < 1):
+                raise self.error("map.variance.floor_share",
+                                 f"floor_share is a share of the budget in [0, 1) "
+                                 f"(got {m.floor_share})")
+            if not _is_int(m.trial_stride) or not 1 <= m.trial_stride <= 64:
+                raise self.error("map.variance.trial_stride",
+                                 "the trial stride is an integer in 1..64 pixels")
+            for i, c in enumerate(m.estimators):
+                ckey = f"map.variance.estimators[{i}]"
+                c = dict(c)
+                unknown = sorted(set(c) - set(OPTION_KEYS))
+                if unknown:
+                    raise self.error(f"{ckey}.{unknown[0]}",
+                                     f"unknown key (known: {', '.join(OPTION_KEYS)})")
+                if "estimator" not in c:
+                    raise self.error(ckey, "a candidate needs an estimator")
+                try:
+                    RenderOptions(**c).validate()
+                except (ManylightsError, TypeError) as e:
+                    raise self.error(ckey, str(e)) from None
+            self.require_ids(range(m.num_regions), "map.variance.quantiles")
+        elif isinstance(m, MaskMap):
+            if m.ids not in MASK_MODES:
+                raise self.error("map.ids", f"ids are read as {', '.join(MASK_MODES)} (got '{m.ids}')")
+        elif m is None:
+            self.require_ids([0], "map")
+        elif not isinstance(m, np.ndarray):
+            raise self.error("map", f"a map is an array, ShapesMap, MaskMap or VarianceMap "
+                                    f"(got {type(m).__name__})")
+
+    def require_ids(self, ids, key: str) -> None:
+        """Every id in `ids` has a row in the table, else an error naming those missing."""
+        missing = sorted({int(i) for i in ids} - set(self.regions))
+        if missing:
+            raise self.error(key, f"id {_list(missing)} not in the region table "
+                                  f"(it has {_list(sorted(self.regions))})")
+
+    def region_map(self, width: int, height: int) -> np.ndarray:
+        """The map for an image of this size (a VarianceMap needs a pilot: see
+        manylights.selective.render), checked against the size and the table."""
+        m = self.map
+        if m is None:
+            ids = np.zeros((height, width), np.uint8)
+        elif isinstance(m, ShapesMap):
+            ids = shapes_map(m, width, height)
+        elif isinstance(m, MaskMap):
+            ids = read_mask(m.path, width, height, m.ids, where=f"{self.name}: map.mask")
+        elif isinstance(m, np.ndarray):
+            ids = check_map(m, width, height, where=f"{self.name}: map")
+        else:
+            raise ManylightsError(f"{self.name}: map: a variance map is built from a pilot "
+                                  f"render (manylights.selective.render.render_selective)")
+        self.require_ids(np.unique(ids), "map")
+        return ids
+
+
+UNITS = ("fraction", "pixels")
+MASK_MODES = ("auto", "values", "palette")
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool)
+
+
+def _list(ids) -> str:
+    ids = list(ids)
+    return ", ".join(map(str, ids[:12])) + (f" (and {len(ids) - 12} more)" if len(ids) > 12 else "")
+
+
+def _check_id(rid, plan: Plan, key: str) -> None:
+    if not _is_int(rid) or not 0 <= rid <= MAX_REGION_ID:
+        raise plan.error(key, f"a region id is an integer in 0..{MAX_REGION_ID}")
+
+
+def id_dtype(max_id: int):
+    return np.uint8 if max_id <= 255 else np.uint16
+
+
+# ---- maps -----------------------------------------------------------------------------
+
+def check_map(ids, width: int, height: int, where: str = "region map") -> np.ndarray:
+    """An explicit map as uint8/uint16 ids, checked: H x W, integer, 0..65535."""
+    a = np.asarray(ids)
+    if a.ndim != 2 or a.shape != (height, width):
+        got = f"{a.shape[1]}x{a.shape[0]}" if a.ndim == 2 else f"of shape {a.shape}"
+        raise ManylightsError(f"{where}: the map is {got} pixels, the image is {width}x{height}")
+    if a.dtype.kind == "f":
+        if not np.all(np.isfinite(a)) or not np.array_equal(a, np.round(a)):
+            raise ManylightsError(f"{where}: region ids must be integers")
+    elif a.dtype.kind not in "iub":
+        raise ManylightsError(f"{where}: region ids must be integers (got {a.dtype})")
+    if a.size and (a.min() < 0 or a.max() > MAX_REGION_ID):
+        raise ManylightsError(f"{where}: region ids must be in 0..{MAX_REGION_ID}")
+    top = int(a.max()) if a.size else 0
+    return np.ascontiguousarray(a, dtype=id_dtype(top))
+
+
+def _pixel_centres(width: int, height: int):
+    y, x = np.mgrid[0:height, 0:width]
+    return x + 0.5, y + 0.5
+
+
+def shapes_map(m: ShapesMap, width: int, height: int) -> np.ndarray:
+    """Paint the shapes in order over the background."""
+    top = max([m.background] + [i for s in m.shapes
+                                for i in (s.ids if isinstance(s, Disc) else (s.id,))])
+    ids = np.full((height, width), m.background, id_dtype(top))
+    cx, cy = _pixel_centres(width, height)
+    for s in m.shapes:
+        frac = (s.units or m.units) == "fraction"
+        sx, sy = (width, height) if frac else (1, 1)
+        if isinstance(s, Disc):
+            d = np.hypot(cx - s.center[0] * sx, cy - s.center[1] * sy)
+            done = np.zeros(ids.shape, bool)
+            for r, i in zip(s.radii, s.ids):
+                inside = (d < r * sy) & ~done
+                ids[inside] = i
+                done |= inside
+        else:
+            inside = ((cx >= s.x0 * sx) & (cx < s.x1 * sx) & (cy >= s.y0 * sy) & (cy < s.y1 * sy))
+            ids[inside] = s.id
+    return ids
+
+
+def rect_map(width: int, height: int, rects, background: int = 0,
+             units: str = "fraction") -> np.ndarray:
+    """`rects`: (x0, y0, x1, y1, id) tuples, painted in order."""
+    return shapes_map(ShapesMap(tuple(Rect(*r) for r in rects), background, units), width, height)
+
+
+def foveated_map(width: int, height: int, center=(0.5, 0.5), radii=(0.15, 0.3, 0.5),
+                 ids=None, background=None, units: str = "fraction") -> np.ndarray:
+    """Rings of eccentricity around a gaze point: ids 0, 1, ... from the centre out, and
+    len(radii) (or `background`) beyond the last ring."""
+    ids = tuple(range(len(radii))) if ids is None else tuple(ids)
+    background = len(radii) if background is None else background
+    return shapes_map(ShapesMap((Disc(tuple(center), tuple(radii), ids),), background, units),
+                      width, height)
+
+
+def read_mask(path, width: int, height: int, mode: str = "auto",
+              where: str | None = None) -> np.ndarray:
+    """A mask image as region ids (see the module's docstring for how values become ids)."""
+    import OpenImageIO as oiio
+    where = where or str(path)
+    if mode not in MASK_MODES:
+        raise ManylightsError(f"{where}: ids are read as {', '.join(MASK_MODES)} (got '{mode}')")
+    inp = oiio.ImageInput.open(os.fspath(path))
+    if inp is None:
+        raise ManylightsError(f"{where}: cannot read {path} ({oiio.geterror().strip()})")
+    try:
+        spec = inp.spec()
+        if (spec.width, spec.height) != (width, height):
+            raise ManylightsError(f"{where}: {path} is {spec.width}x{spec.height} pixels, "
+                                  f"the image is {width}x{height}")
+        fmt = spec.format if spec.format in (oiio.UINT8, oiio.UINT16, oiio.UINT32) else oiio.FLOAT
+        data = inp.read_image(fmt)
+    finally:
+        inp.close()
+    if data is None:
+        raise ManylightsError(f"{where}: cannot read the pixels of {path}")
+    data = np.asarray(data).reshape(height, width, spec.nchannels)
+    names = list(spec.channelnames)
+    keep = [i for i, n in enumerate(names) if n.upper() not in ("A", "ALPHA")] or [0]
+    data = data[..., keep[:3]]
+    if data.dtype.kind == "f" and not np.all(np.isfinite(data)):
+        raise ManylightsError(f"{where}: {path} has non-finite values")
+    grey = data.shape[2] == 1 or all(np.array_equal(data[..., 0], data[..., c])
+                                     for c in range(1, data.shape[2]))
+    g = data[..., 0]
+    integral = grey and np.array_equal(g, np.round(g)) and g.min() >= 0
+    if mode == "values" or (mode == "auto" and integral and g.max() <= MAX_DIRECT_GREY):
+        if not integral or g.max() > MAX_REGION_ID:
+            raise ManylightsError(f"{where}: {path}: ids read as values must be grey integers "
+                                  f"in 0..{MAX_REGION_ID}")
+        return check_map(g.astype(np.int64), width, height, where)
+    colours, inverse = np.unique(data.reshape(-1, data.shape[2]), axis=0, return_inverse=True)
+    if len(colours) > MAX_REGION_ID + 1:
+        raise ManylightsError(f"{where}: {path} has more than {MAX_REGION_ID + 1} colours")
+    return inverse.reshape(height, width).astype(id_dtype(len(colours) - 1))
+
+
+def relative_variance(mean: np.ndarray, variance: np.ndarray) -> np.ndarray:
+    """Per pixel, the mean over channels of variance of the mean / (mean^2 + 1e-2): the
+    pixel's expected contribution to relMSE (DESIGN.md), estimated from the render itself.
+    Its square root is the relative error adaptive sampling compares with its target."""
+    return (variance / (mean * mean + REL_EPSILON)).mean(axis=-1)
+
+
+def box_filter(a: np.ndarray, radius: int) -> np.ndarray:
+    """Mean over the (2r+1)^2 neighbourhood, the image edge clamped."""
+    if radius <= 0:
+        return a
+    p = np.pad(a, radius, mode="edge")
+    c = p.cumsum(0).cumsum(1)
+    c = np.pad(c, ((1, 0), (1, 0)))
+    k = 2 * radius + 1
+    h, w = a.shape
+    s = c[k:k + h, k:k + w] - c[:h, k:k + w] - c[k:k + h, :w] + c[:h, :w]
+    return s / (k * k)
+
+
+def max_filter(a: np.ndarray, radius: int) -> np.ndarray:
+    """Maximum over the (2r+1)^2 neighbourhood."""
+    if radius <= 0:
+        return a
+    p = np.pad(a, radius, mode="edge")
+    h, w = a.shape
+    k = 2 * radius + 1
+    return np.max([p[dy:dy + h, dx:dx + w] for dy in range(k) for dx in range(k)], axis=0)
+
+
+def variance_map(relvar: np.ndarray, quantiles=(0.5, 0.9), smooth: int = 0) -> np.ndarray:
+    """Region ids from a relative-variance image: pixels at or below the first quantile of
+    the (box-smoothed) values are region 0, ..., above the last the highest region."""
+    r = box_filter(np.asarray(relvar, np.float64), smooth)
+    cuts = np.quantile(r, list(quantiles))
+    return np.searchsorted(cuts, r, side="left").astype(id_dtype(len(quantiles)))
+
+
+def region_borders(ids: np.ndarray) -> np.ndarray:
+    """1-pixel lines where neighbouring ids differ: a pixel whose right or lower
+    neighbour has another id."""
+    b = np.zeros(ids.shape, bool)
+    b[:, :-1] |= ids[:, :-1] != ids[:, 1:]
+    b[:-1, :] |= ids[:-1, :] != ids[1:, :]
+    return b
+
+
+BORDER_COLOUR = (1.0, 1.0, 0.0)
+
+
+def overlay_borders(rgb: np.ndarray, ids: np.ndarray, exposure: float = 0.0,
+                    colour=BORDER_COLOUR) -> np.ndarray:
+    """A copy of linear `rgb` with region borders in `colour`, scaled so that they show as
+    that colour in a preview written with this exposure."""
+    out = np.array(rgb, np.float64, copy=True)
+    out[region_borders(ids)] = np.asarray(colour, np.float64) * 2.0 ** -exposure
+    return out
+
+
+# ---- plan files ---------------------------------------------------------------------
+
+_REGION_KEYS = {f.name for f in fields(Region)} - {"id"}
+_DEFAULT_KEYS = set(OPTION_KEYS) | {"spp"}
+_TOP_KEYS = {"map", "region", "default", "budget"}
+_MAP_KEYS = {"mask", "ids", "shape", "background", "units", "variance"}
+_SHAPE_KEYS = {"rect": {"type", "min", "max", "id", "units"},
+               "disc": {"type", "center", "radii", "ids", "units"}}
+_VARIANCE_KEYS = {"pilot_spp", "estimator", "quantiles", "smooth", "estimators",
+                  "trial_stride", "rounds", "floor_share"}
+
+
+class _File:
+    """Error helpers that name the plan file and the key."""
+
+    def __init__(self, path):
+        self.path = path
+
+    def error(self, key, message):
+        return ManylightsError(f"{self.path}: {key}: {message}")
+
+    def table(self, value, key):
+        if not isinstance(value, dict):
+            raise self.error(key, f"expected a table (got {_toml_type(value)})")
+        return value
+
+    def keys(self, table, allowed, key):
+        unknown = sorted(set(table) - set(allowed))
+        if unknown:
+            raise self.error(f"{key}.{unknown[0]}" if key else unknown[0],
+                             f"unknown key (known: {', '.join(sorted(allowed))})")
+
+    def number(self, v, key, integer=False):
+        ok = _is_int(v) if integer else _is_number(v)
+        if not ok:
+            raise self.error(key, f"expected {'an integer' if integer else 'a number'} "
+                                  f"(got {_toml_type(v)} {v!r})")
+        return v
+
+    def numbers(self, v, key, n=None, integer=False):
+        if not isinstance(v, list) or (n is not None and len(v) != n):
+            raise self.error(key, f"expected a list of {n or 'some'} numbers (got {v!r})")
+        return tuple(self.number(x, key, integer) for x in v)
+
+
+def _toml_type(v) -> str:
+    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string",
+            list: "an array", dict: "a table"}.get(type(v), type(v).__name__)
+
+
+def _region_fields(f: _File, table: dict, key: str) -> dict:
+    f.keys(table, _REGION_KEYS, key)
+    out = {}
+    for k, v in table.items():
+        kk = f"{key}.{k}"
+        if k in ("estimator", "integrator", "ris_source", "name"):
+            if not isinstance(v, str):
+                raise f.error(kk, f"expected a string (got {_toml_type(v)})")
+        elif k == "mis":
+            if not isinstance(v, bool):
+                raise f.error(kk, f"expected true or false (got {_toml_type(v)})")
+        elif k == "spp":
+            if v != "auto":
+                f.number(v, kk, integer=True)
+                if v < 1:
+                    raise f.error(kk, f"spp must be at least 1 (got {v})")
+        elif k == "color":
+            v = f.numbers(v, kk, 3)
+        else:
+            f.number(v, kk, integer=True)
+        out[k] = v
+    if "color" in out:
+        clash = sorted(set(out) - {"color", "name"})
+        if clash:
+            raise f.error(f"{key}.{clash[0]}", "a constant-colour region is not rendered; "
+                                               "drop either color or this key")
+    return out
+
+
+def _shape(f: _File, s, key: str):
+    s = f.table(s, key)
+    kind = s.get("type")
+    if kind not in _SHAPE_KEYS:
+        raise f.error(f"{key}.type", f"a shape is rect or disc (got {kind!r})")
+    f.keys(s, _SHAPE_KEYS[kind], key)
+    for k in _SHAPE_KEYS[kind] - {"units"}:
+        if k not in s:
+            raise f.error(f"{key}.{k}", f"a {kind} needs {k}")
+    units = s.get("units")
+    if kind == "rect":
+        x0, y0 = f.numbers(s["min"], f"{key}.min", 2)
+        x1, y1 = f.numbers(s["max"], f"{key}.max", 2)
+        return Rect(x0, y0, x1, y1, f.number(s["id"], f"{key}.id", True), units)
+    center = f.numbers(s["center"], f"{key}.center", 2)
+    radii = f.numbers(s["radii"], f"{key}.radii")
+    ids = f.numbers(s["ids"], f"{key}.ids", integer=True)
+    return Disc(center, radii, ids, units)
+
+
+def _map(f: _File, m: dict, folder: Path):
+    m = f.table(m, "map")
+    f.keys(m, _MAP_KEYS, "map")
+    sources = [k for k in ("mask", "shape", "variance") if k in m]
+    if len(sources) != 1:
+        raise f.error("map", "give exactly one of mask, shape or variance "
+                             f"(got {', '.join(sources) or 'none'})")
+    src = sources[0]
+    extra = sorted(set(m) - {src} - {"mask": {"ids"}, "shape": {"background", "units"},
+                                       "variance": set()}[src])
+    if extra:
+        raise f.error(f"map.{extra[0]}", f"does not go with map.{src}")
+    if src == "mask":
+        if not isinstance(m["mask"], str):
+            raise f.error("map.mask", "expected a path (relative to the plan file)")
+        return MaskMap(str(folder / m["mask"]), m.get("ids", "auto"))
+    if src == "shape":
+        shapes = m["shape"]
+        if not isinstance(shapes, list):
+            raise f.error("map.shape", "expected [[map.shape]] tables")
+        return ShapesMap(tuple(_shape(f, s, f"map.shape[{i}]") for i, s in enumerate(shapes)),
+                         f.number(m.get("background", 0), "map.background", True),
+                         m.get("units", "fraction"))
+    v = f.table(m["variance"], "map.variance")
+    f.keys(v, _VARIANCE_KEYS, "map.variance")
+    # Numbers (integers but for floor_share), each checked again by Plan.validate.
+    args = {key: f.number(v[key], f"map.variance.{key}", key != "floor_share")
+            for key in ("pilot_spp", "smooth", "trial_stride", "rounds", "floor_share")
+            if key in v}
+    if "quantiles" in v:
+        args["quantiles"] = f.numbers(v["quantiles"], "map.variance.quantiles")
+    if "estimator" in v:
+        if not isinstance(v["estimator"], str):
+            raise f.error("map.variance.estimator", "expected a string")
+        args["estimator"] = v["estimator"]
+    if "estimators" in v:
+        cands = v["estimators"]
+        if not isinstance(cands, list) or not cands:
+            raise f.error("map.variance.estimators",
+                          "expected a list of estimator names or tables of options")
+        args["estimators"] = tuple(_candidate(f, c, f"map.variance.estimators[{i}]")
+                                   for i, c in enumerate(cands))
+    return VarianceMap(**args)
+
+
+def _candidate(f: _File, c, key: str) -> dict:
+    """One estimator candidate of a variance map: a name, or a table of option keys."""
+    if isinstance(c, str):
+        return {"estimator": c}
+    c = f.table(c, key)
+    f.keys(c, OPTION_KEYS, key)
+    fields_ = _region_fields(f, c, key)
+    if fields_.get("estimator") == AUTO:
+        raise f.error(f"{key}.estimator", 'a candidate is an estimator, not "auto"')
+    return fields_
+
+
+def load_plan(path) -> Plan:
+    """Read a plan file (TOML). Every error is one line naming the file and the key."""
+    path = Path(path)
+    f = _File(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as e:
+        raise ManylightsError(f"{path}: cannot read the plan ({e.strerror})") from None
+    except UnicodeDecodeError:
+        raise ManylightsError(f"{path}: a plan is a UTF-8 TOML file") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ManylightsError(f"{path}: not valid TOML ({e})") from None
+    f.keys(data, _TOP_KEYS, "")
+    default = _region_fields(f, f.table(data.get("default", {}), "default"), "default")
+    table = f.table(data.get("region", {}), "region")
+    regions = []
+    for k, v in table.items():
+        key = f"region.{k}"
+        if not (k.isascii() and k.isdigit()) or int(k) > MAX_REGION_ID:
+            raise f.error(key, f"a region id is an integer in 0..{MAX_REGION_ID} ([region.0], ...)")
+        regions.append(Region(int(k), **_region_fields(f, f.table(v, key), key)))
+    if not regions:
+        raise f.error("region", "the plan has no [region.N] tables")
+    budget = data.get("budget")
+    if budget is not None:
+        f.number(budget, "budget")
+    m = _map(f, data["map"], path.parent) if "map" in data else None
+    return Plan(regions, m, budget, str(path), default)
