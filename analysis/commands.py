@@ -58,7 +58,7 @@ def _warn(text: str) -> None:
 # ---------------------------------------------------------------------------------- variance
 
 def cmd_variance(args) -> int:
-    from manylights.render.output import exr_metadata, write_json
+    from manylights.renderer.output import exr_metadata, write_json
     from manylights.scene.mitsuba_xml import load_scene
 
     from . import plots, variance
@@ -170,7 +170,7 @@ def _parse_crop(text, width, height):
 
 def cmd_compare(args) -> int:
     from manylights.lights import registry as est
-    from manylights.render.output import to_srgb8, write_json
+    from manylights.renderer.output import to_srgb8, write_json
     from manylights.scene.mitsuba_xml import load_scene
 
     from . import compare, plots, raster, report

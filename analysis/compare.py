@@ -71,8 +71,8 @@ def render_reference(scene, spp: int, seed: int, options=None, device: str | Non
                      pass_size: int | None = None, renderer=None, eps: float = EPS) -> Reference:
     """A reference rendered now with the `all` estimator (one shadow ray to every light),
     the other options as given."""
-    from manylights.render.options import RenderOptions
-    from manylights.render.renderer import render
+    from manylights.renderer.options import RenderOptions
+    from manylights.renderer.loop import render
     opts = (options or RenderOptions()).with_(estimator="all")
     res = render(scene, opts, spp=spp, seed=seed, pass_size=pass_size, device=device,
                  renderer=renderer)
@@ -136,8 +136,9 @@ def run_comparison(scene, estimators, budgets, reference: Reference, *, options=
     mean image}. on_row(row) is called after each render (progress). renderers: a dict to
     reuse or keep the Renderers in, by estimator."""
     from manylights.errors import ManylightsError
-    from manylights.render.options import RenderOptions
-    from manylights.render.renderer import Renderer, render
+    from manylights.renderer.options import RenderOptions
+    from manylights.renderer.passes import Renderer
+    from manylights.renderer.loop import render
 
     base = options or RenderOptions()
     budgets = sorted(set(budgets))

@@ -1,6 +1,6 @@
 """Reading and writing the analysis images (the I/O kept apart from the array functions).
 Every file is written to a temporary name beside its target and renamed into place
-(manylights.render.output.atomic_path)."""
+(manylights.renderer.output.atomic_path)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from manylights.errors import ManylightsError
-from manylights.render.output import atomic_path, read_exr, write_image
+from manylights.renderer.output import atomic_path, read_exr, write_image
 
 
 def write_channels_exr(path, channels: dict[str, np.ndarray], metadata: dict | None = None) -> None:

@@ -285,7 +285,8 @@ def estimator_names() -> list[str]:
 def run_case(case: Case, estimators=None, quick: bool = False, width: int = 48,
              height: int = 36, spp: int | None = None, ref_spp: int | None = None,
              device: str | None = None, log=None) -> list[Row]:
-    from manylights.render.renderer import DeviceScene, Renderer, render
+    from manylights.renderer.passes import DeviceScene, Renderer
+    from manylights.renderer.loop import render
     from .metrics import relmse
     spp = spp or case.spp
     ref_spp = ref_spp or case.ref_spp
@@ -366,7 +367,7 @@ def cmd_stability(args) -> int:
     import sys
     from pathlib import Path
     from manylights.errors import ManylightsError
-    from manylights.render.output import atomic_path, write_json
+    from manylights.renderer.output import atomic_path, write_json
     out = Path(args.output)
     if out.exists() and not out.is_dir():
         raise ManylightsError(f"{out}: not a folder")

@@ -122,7 +122,8 @@ def render_variance_study(scene, options, spp: int, runs: int = 1, seed: int = 0
     run-averaged estimate), ratio; the first render's RenderResult as 'first', the seeds,
     summed kernel and wall seconds, and 'summary' (see `summary`)."""
     from manylights.errors import ManylightsError
-    from manylights.render.renderer import Renderer, render
+    from manylights.renderer.passes import Renderer
+    from manylights.renderer.loop import render
     if spp < 2:
         raise ManylightsError(f"a variance map needs at least 2 samples per pixel (got {spp})")
     if runs < 1:

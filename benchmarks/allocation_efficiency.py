@@ -30,9 +30,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from selective_benefit import SCENES, set_size  # noqa: E402
 
 from manylights.selective.allocation import allocate_levels  # noqa: E402
-from manylights.render.options import RenderOptions  # noqa: E402
+from manylights.renderer.options import RenderOptions  # noqa: E402
 from manylights.selective.plan import relative_variance, variance_map  # noqa: E402
-from manylights.render.renderer import DeviceScene, render  # noqa: E402
+from manylights.renderer.passes import DeviceScene  # noqa: E402
+from manylights.renderer.loop import render  # noqa: E402
 
 QUANTILES = (0.3, 0.5, 0.7, 0.8, 0.9, 0.95, 0.98)
 

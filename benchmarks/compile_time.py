@@ -60,16 +60,16 @@ GENERIC = ("uniform (default)", "tree")   # also compiled generic
 
 def generic_spec(spec):
     """The same program with every light type compiled in."""
-    from manylights.render.program import ProgramSpec
+    from manylights.renderer.program import ProgramSpec
     extra = tuple(d for d in ALL_LIGHT_TYPES if d not in spec.defines)
     return ProgramSpec(spec.files, spec.defines + extra, spec.structures, spec.notes)
 
 
 def make_renderer(scene, options, device_scene, generic: bool):
     """A Renderer for `options`, its program specialised (the renderer's own) or generic.
-    The generic one goes through manylights.render.renderer's program-spec function, replaced for the
+    The generic one goes through manylights.renderer.passes's program-spec function, replaced for the
     construction only (the Renderer has no argument for a spec of one's own)."""
-    import manylights.render.renderer as R
+    import manylights.renderer.passes as R
     if not generic:
         return R.Renderer(scene, options, device_scene=device_scene)
     own = R.render_program_spec
@@ -102,8 +102,8 @@ def _startup(ds) -> dict:
 def _worker(config: dict) -> dict:
     """In a fresh process: build each program, time its build and its first launch."""
     t0 = time.perf_counter()
-    from manylights.render.options import RenderOptions
-    from manylights.render.renderer import DeviceScene
+    from manylights.renderer.options import RenderOptions
+    from manylights.renderer.passes import DeviceScene
     from manylights.scene.mitsuba_xml import load_scene
     import_seconds = time.perf_counter() - t0
     scene = load_scene(CORNELL)
@@ -141,8 +141,9 @@ def _spawn(config: dict, cache_dir: str) -> dict:
 
 def specialisation_speed(quick: bool) -> list[dict]:
     """Samples per second of the specialised and the generic program, warm, interleaved."""
-    from manylights.render.options import RenderOptions
-    from manylights.render.renderer import DeviceScene, render
+    from manylights.renderer.options import RenderOptions
+    from manylights.renderer.passes import DeviceScene
+    from manylights.renderer.loop import render
     from manylights.scene.mitsuba_xml import load_scene
     scene = load_scene(CORNELL)
     size, spp, repeats = (96, 4, 3) if quick else (256, 16, 5)

@@ -32,7 +32,8 @@ SCENE = ROOT / "scenes" / "cornell-36.xml"
 
 
 def _plain(spp: int, pass_size: int, repeats: int) -> dict:
-    from manylights.render.renderer import Renderer, render
+    from manylights.renderer.passes import Renderer
+    from manylights.renderer.loop import render
     from manylights.scene.mitsuba_xml import load_scene
     scene = load_scene(SCENE)
     r = Renderer(scene, "uniform")
@@ -48,7 +49,7 @@ def _plain(spp: int, pass_size: int, repeats: int) -> dict:
 
 
 def _cluster(client, scene, spp, pass_size, repeats, in_flight=None) -> dict:
-    from manylights.render.distributed import render_distributed, warm_up
+    from manylights.renderer.distributed import render_distributed, warm_up
     warm_up(client, scene, "uniform")
     best = None
     for i in range(repeats):
@@ -101,7 +102,7 @@ def _print_sweep(rows, film):
 
 
 def _overhead_only(args, scene) -> int:
-    from manylights.render.distributed import open_cluster
+    from manylights.renderer.distributed import open_cluster
     with open_cluster("local:1") as client:
         client.wait_for_workers(1, timeout=60)
         rows = _sweep(client, _film(scene, args.film), args)
@@ -131,8 +132,8 @@ def main(argv=None) -> int:
         return 0
 
     os.environ.update({"POCL_MAX_PTHREAD_COUNT": "1", "POCL_CPU_MAX_CU_NUM": "1"})
-    from manylights.render.distributed import open_cluster
-    from manylights.render.renderer import Renderer
+    from manylights.renderer.distributed import open_cluster
+    from manylights.renderer.passes import Renderer
     from manylights.scene.mitsuba_xml import load_scene
     scene = load_scene(SCENE)
     k = args.pass_size or Renderer(scene, "uniform").default_pass_size()

@@ -59,8 +59,9 @@ import numpy as np
 from manylights.analysis.metrics import relmse
 from manylights.errors import ManylightsError
 from manylights.scene.generate import LAYOUTS, ManyLightsSpec, many_lights_xml
-from manylights.render.options import RenderOptions
-from manylights.render.renderer import DeviceScene, Renderer, render
+from manylights.renderer.options import RenderOptions
+from manylights.renderer.passes import DeviceScene, Renderer
+from manylights.renderer.loop import render
 from manylights.scene.mitsuba_xml import parse_scene_string
 
 ESTIMATORS = {

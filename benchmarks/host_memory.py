@@ -1,6 +1,6 @@
 """Peak host memory per triangle and per light: loading a scene file, building its BVH and
 uploading it, building the light structures, for growing sizes; bytes per triangle and per
-light by a linear fit, beside the model manylights.render.memory uses to refuse scenes that cannot
+light by a linear fit, beside the model manylights.renderer.memory uses to refuse scenes that cannot
 fit.
 
     python benchmarks/host_memory.py [--quick] [--json OUT.json]
@@ -144,8 +144,8 @@ def _worker(path: str, traced: bool) -> dict:
     each stage, reset after the OpenCL start-up, less the resident memory then."""
     import gc
     import tracemalloc
-    from manylights.render.device import get_context
-    from manylights.render.renderer import DeviceScene
+    from manylights.renderer.device import get_context
+    from manylights.renderer.passes import DeviceScene
     from manylights.scene.mitsuba_xml import load_scene
     get_context()
 
@@ -194,7 +194,7 @@ def _spawn(path: Path, traced: bool) -> dict:
 
 
 def measure(kind: str, size: int) -> dict:
-    from manylights.render.memory import estimate_scene_bytes
+    from manylights.renderer.memory import estimate_scene_bytes
     with tempfile.TemporaryDirectory(prefix="ml-mem-") as tmp:
         path = make_scene_file(kind, size, Path(tmp))
         traced = _spawn(path, True)
@@ -258,7 +258,7 @@ def run(quick: bool = False) -> dict:
              "memory (VmHWM, reset after the OpenCL start-up) less the resident memory before "
              "the parse, in a process without tracemalloc, and includes the parser's peak and "
              "PoCL's own copies of the buffers; 'model' is "
-             "manylights.render.memory.estimate_scene_bytes (host), which refuses scenes that cannot "
+             "manylights.renderer.memory.estimate_scene_bytes (host), which refuses scenes that cannot "
              "fit.",
              "Per light includes the light's two triangles of geometry (its share of the "
              "BVH), its parse from XML, the alias table and the light tree."]

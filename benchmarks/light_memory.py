@@ -77,9 +77,10 @@ def _child(n: int, traced: bool) -> dict:
     """Run the stages in this process; what each cost."""
     import tracemalloc
 
-    from manylights.render.device import get_context
-    from manylights.render.options import RenderOptions
-    from manylights.render.renderer import DeviceScene, Renderer, render
+    from manylights.renderer.device import get_context
+    from manylights.renderer.options import RenderOptions
+    from manylights.renderer.passes import DeviceScene, Renderer
+    from manylights.renderer.loop import render
 
     get_context()                                   # the OpenCL runtime is not the scene's
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024

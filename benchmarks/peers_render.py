@@ -60,8 +60,9 @@ from render_speed import find_libllvm  # noqa: E402
 
 from manylights.analysis.metrics import expected_relmse, relmse, time_to_target_detail  # noqa: E402
 from manylights.scene.generate import ManyLightsSpec, many_lights_xml  # noqa: E402
-from manylights.render.options import RenderOptions  # noqa: E402
-from manylights.render.renderer import DeviceScene, Renderer, render  # noqa: E402
+from manylights.renderer.options import RenderOptions  # noqa: E402
+from manylights.renderer.passes import DeviceScene, Renderer  # noqa: E402
+from manylights.renderer.loop import render  # noqa: E402
 from manylights.scene.mitsuba_xml import load_scene  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -9,7 +9,7 @@ heightfield of sums of sines) in an open box lit by 16 small ceiling lights.
 
 Rays are made once on the host with numpy, so both tracers trace identical batches:
 - primary: one camera ray per pixel and sample (pixel jittered by a seeded generator), as
-  cl/render/camera.cl makes them;
+  cl/renderer/camera.cl makes them;
 - shadow: from each primary hit (our closest hits) to a point sampled uniformly on a light
   chosen uniformly, as the renderer's next-event estimation traces them: the origin pushed
   off the surface by the renderer's epsilon along the normal facing the viewer, tmax short
@@ -54,7 +54,7 @@ CORNELL = ROOT / "scenes" / "cornell-36.xml"
 RAY_RECORD_DTYPE = np.dtype([("o", "<f4", (3,)), ("tmin", "<f4"),
                              ("d", "<f4", (3,)), ("tmax", "<f4")])
 assert RAY_RECORD_DTYPE.itemsize == 32
-LOCAL_SIZE = 64            # the renderer's work-group size (manylights.render.renderer.LOCAL_SIZE)
+LOCAL_SIZE = 64            # the renderer's work-group size (manylights.renderer.passes.LOCAL_SIZE)
 AGREEMENT_TARGET = 0.999   # share of rays both tracers must agree on
 TARGET_SHADOW_RATIO = 0.5  # issue 7: shadow rays/s per thread >= 0.5x Embree's per thread
 
@@ -151,9 +151,9 @@ def ray_records(o, d, tmin, tmax) -> np.ndarray:
 
 
 def camera_rays(scene, spp: int, seed: int) -> np.ndarray:
-    """spp jittered camera rays per pixel, computed as cl/render/camera.cl does (in float64, then
+    """spp jittered camera rays per pixel, computed as cl/renderer/camera.cl does (in float64, then
     stored as float32)."""
-    from manylights.render.records import camera_record
+    from manylights.renderer.records import camera_record
     cam = camera_record(scene.sensor)[0]
     w, h = int(cam["width"]), int(cam["height"])
     rng = np.random.default_rng(seed)
@@ -231,8 +231,8 @@ class PoclTracer:
 
     def __init__(self, scene, device: str | None = None):
         import pyopencl as cl
-        from manylights.render.program import COMMON_HEAD, ProgramSpec, build
-        from manylights.render.renderer import DeviceScene
+        from manylights.renderer.program import COMMON_HEAD, ProgramSpec, build
+        from manylights.renderer.passes import DeviceScene
         self.cl = cl
         self.ds = DeviceScene(scene, device)
         self.ctx, self.queue = self.ds.ctx, self.ds.queue

@@ -81,7 +81,8 @@ def run_mitsuba(spp: int, repeats: int) -> dict:
 
 
 def run_ours(spp: int, repeats: int) -> dict:
-    from manylights.render.renderer import Renderer, render
+    from manylights.renderer.passes import Renderer
+    from manylights.renderer.loop import render
     from manylights.scene.mitsuba_xml import load_scene
     scene = load_scene(SCENE)
     r = Renderer(scene, "uniform")

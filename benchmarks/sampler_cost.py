@@ -25,7 +25,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from samplers import SamplerHarness  # noqa: E402  (the tests' harness: the render's program)
 
-from manylights.render.device import get_context  # noqa: E402
+from manylights.renderer.device import get_context  # noqa: E402
 from manylights.scene.model import LIGHT_PARALLELOGRAM, Lights, Scene, Sensor  # noqa: E402
 
 

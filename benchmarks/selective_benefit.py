@@ -44,9 +44,10 @@ import numpy as np
 
 from manylights.selective.allocation import option_label
 from manylights.analysis.metrics import expected_relmse, relmse, time_to_target_detail
-from manylights.render.options import RenderOptions
+from manylights.renderer.options import RenderOptions
 from manylights.selective.plan import load_plan
-from manylights.render.renderer import DeviceScene, Renderer, render
+from manylights.renderer.passes import DeviceScene, Renderer
+from manylights.renderer.loop import render
 from manylights.scene.model import LIGHT_PARALLELOGRAM, Lights, Scene
 from manylights.selective.render import render_adaptive, render_selective
 from manylights.scene.mitsuba_xml import load_scene
@@ -108,7 +109,7 @@ REF_ESTIMATOR, REF_SPP, REF_SEED = "ris", 4096, 1000
 
 def reference(name: str, scene: Scene, spp: int, cache: Path | None):
     """The reference render's mean, from the cache when the same program made it."""
-    from manylights.render.program import render_program_spec
+    from manylights.renderer.program import render_program_spec
     key = render_program_spec(scene, REF_ESTIMATOR).cache_key()
     path = cache / f"{name}-{scene.sensor.width}x{scene.sensor.height}-{REF_ESTIMATOR}-" \
                    f"{spp}-{REF_SEED}-{key}.npz" if cache else None

@@ -1,5 +1,5 @@
 /* Struct layouts shared by every kernel. Each stored struct is mirrored by a numpy dtype in
- * manylights/render/records.py, and tests/test_layouts.py checks both against the device's sizeof
+ * manylights/renderer/records.py, and tests/test_layouts.py checks both against the device's sizeof
  * and offsetof. Stored vectors are float[3] (never float3, whose size is 16 bytes) and are
  * loaded with vload3. */
 

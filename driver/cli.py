@@ -47,8 +47,8 @@ class StopFlag:
 
 
 def cmd_render(args) -> int:
-    from manylights.render.output import write_exr, write_json, write_png
-    from manylights.render.renderer import render
+    from manylights.renderer.output import write_exr, write_json, write_png
+    from manylights.renderer.loop import render
     from manylights.scene.mitsuba_xml import load_scene
 
     if args.spp is not None and args.spp < 1:
@@ -96,7 +96,7 @@ def cmd_render(args) -> int:
         result = render_adaptive(scene, args.adaptive, options, pilot_spp=args.pilot_spp,
                                  max_spp=args.spp, **common)
     elif getattr(args, "cluster", None):
-        from manylights.render.distributed import render_distributed
+        from manylights.renderer.distributed import render_distributed
         more = {} if resume is None else dict(accumulator=resume[0],
                                               start_sample=resume[1]["next_sample"])
         result = render_distributed(scene, options, spp=args.spp, cluster=args.cluster,
@@ -146,7 +146,7 @@ def _scene_identity(args) -> str:
 def _load_resume(args, options, scene):
     """(Accumulator, record) of the partial render args.resume, checked against this run;
     sets args.seed and args.spp from it where they are not given."""
-    from manylights.render.output import RESUME_ATTRIBUTE, read_accumulators, read_exr
+    from manylights.renderer.output import RESUME_ATTRIBUTE, read_accumulators, read_exr
     src = Path(args.resume)
     if not src.is_file():
         raise ManylightsError(f"{src}: no such file to resume")
@@ -180,7 +180,7 @@ def _load_resume(args, options, scene):
 def _write_exr_resumable(out: Path, result, args, options) -> None:
     """The EXR; for a partial render first the float64 accumulators beside it (sidecar .npz,
     named in the EXR), so that `--resume` can continue it bit for bit."""
-    from manylights.render.output import RESUME_ATTRIBUTE, resume_path, write_accumulators, write_exr
+    from manylights.renderer.output import RESUME_ATTRIBUTE, resume_path, write_accumulators, write_exr
     side = resume_path(out)
     meta = result.metadata
     if result.partial and getattr(result, "accumulator", None) is not None:
@@ -197,7 +197,7 @@ def _write_exr_resumable(out: Path, result, args, options) -> None:
 
 
 def cmd_devices(args) -> int:
-    from manylights.render.device import describe, list_devices, select_device
+    from manylights.renderer.device import describe, list_devices, select_device
     default = select_device(None)
     for p, d in list_devices():
         mark = "*" if (p.int_ptr, d.int_ptr) == (default[0].int_ptr, default[1].int_ptr) else " "
@@ -222,7 +222,7 @@ def add_render_options(p) -> None:
 
 def render_options(args, estimator: str | None = None):
     """The RenderOptions the flags of add_render_options ask for (estimator: --estimator's)."""
-    from manylights.render.options import RenderOptions
+    from manylights.renderer.options import RenderOptions
     return RenderOptions(estimator=estimator or args.estimator, integrator=args.integrator,
                          max_depth=args.max_depth, mis=args.mis == "on",
                          shadow_rays=args.shadow_rays, candidates=args.candidates,

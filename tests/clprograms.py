@@ -2,7 +2,7 @@
 
 import pyopencl as cl
 
-from manylights.render.program import COMMON_HEAD, assemble, device_options
+from manylights.renderer.program import COMMON_HEAD, assemble, device_options
 
 
 def build_test_program(ctx, kernel_source: str, defines=(), files=COMMON_HEAD):

@@ -4,10 +4,10 @@ the same program a render uses plus a small test kernel."""
 import numpy as np
 import pyopencl as cl
 
-from manylights.render.records import light_records
-from manylights.render.program import device_options, render_program_spec
-from manylights.render.options import RenderOptions
-from manylights.render.renderer import light_structures
+from manylights.renderer.records import light_records
+from manylights.renderer.program import device_options, render_program_spec
+from manylights.renderer.options import RenderOptions
+from manylights.renderer.passes import light_structures
 
 KERNEL = """
 inline ShadingPoint test_point(global const float *points, int k)

@@ -4,7 +4,7 @@ it is tested where no peer is installed (tests/test_peers.py).
 - Camera: a Mitsuba `perspective` sensor (local +z looks, +y up, +x the image's left) as a
   Blender camera (local -z looks, +y up, +x the image's right), its field of view as the
   horizontal angle whatever the scene's fov_axis (the same pinhole: tan of the half-angles
-  from manylights.render.records.camera_record).
+  from manylights.renderer.records.camera_record).
 - Geometry: every triangle of the scene in one mesh, a material slot per (material, light)
   pair, so each light keeps its own emission and Cycles sees one emissive triangle per
   triangle light and two per parallelogram, as we do.
@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-# Rec. 709 luminance weights, as manylights.render.records.LUMINANCE (checked equal by the tests).
+# Rec. 709 luminance weights, as manylights.renderer.records.LUMINANCE (checked equal by the tests).
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 
 # Radiance (our units) of a Cycles Emission shader of strength 1 and colour 1. Measured by
@@ -45,7 +45,7 @@ class BlenderCamera:
 
 def half_angle_tangents(fov_deg: float, fov_axis: str, width: int, height: int) -> tuple[float, float]:
     """tan of the horizontal and vertical half-angles of a Mitsuba perspective sensor
-    (the same rule as manylights.render.records.camera_record)."""
+    (the same rule as manylights.renderer.records.camera_record)."""
     t = math.tan(math.radians(fov_deg) / 2.0)
     axis = fov_axis
     if axis == "smaller":
@@ -140,7 +140,7 @@ def cycles_strength(radiance, radiance_per_strength: float = CYCLES_RADIANCE_PER
 
 def emitter_power(area: float, radiance) -> float:
     """Emitted power of a one-sided Lambertian emitter: area * pi * luminance(radiance)
-    (manylights.render.records.light_power's rule), Mitsuba's sampling_weight for `power`."""
+    (manylights.renderer.records.light_power's rule), Mitsuba's sampling_weight for `power`."""
     return float(area) * math.pi * float(np.asarray(radiance, np.float64) @ LUMINANCE)
 
 

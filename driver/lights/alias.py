@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from manylights.render.records import ALIAS_DTYPE
+from manylights.renderer.records import ALIAS_DTYPE
 
 COIN_BITS = 24
 

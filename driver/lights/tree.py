@@ -65,7 +65,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from manylights.render.records import LIGHT_TREE_NODE_DTYPE, light_power
+from manylights.renderer.records import LIGHT_TREE_NODE_DTYPE, light_power
 from manylights.scene.model import LIGHT_PARALLELOGRAM, LIGHT_POINT, Lights
 
 DEPTH_LIMIT = 63                        # trails are 64-bit; bit 63 marks "not in the tree"

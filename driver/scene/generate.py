@@ -203,7 +203,7 @@ def add_command(subparsers) -> None:
 
 
 def cmd_generate(args) -> int:
-    from manylights.render.output import atomic_path
+    from manylights.renderer.output import atomic_path
     spec = ManyLightsSpec(lights=args.lights, decades=args.decades, light_size=args.light_size,
                           occluded=args.occluded, seed=args.seed, width=args.width,
                           height=args.height, spp=args.spp,

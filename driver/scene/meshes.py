@@ -16,7 +16,7 @@ import struct
 import numpy as np
 
 from manylights.errors import SceneError
-from manylights.render.memory import (OBJ_BYTES_PER_FILE_BYTE, PLY_ASCII_BYTES_PER_VALUE, PLY_BYTES_PER_FACE,
+from manylights.renderer.memory import (OBJ_BYTES_PER_FILE_BYTE, PLY_ASCII_BYTES_PER_VALUE, PLY_BYTES_PER_FACE,
                      PLY_BYTES_PER_VERTEX, check_load_fits)
 
 

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from manylights.render.options import RenderOptions
+from manylights.renderer.options import RenderOptions
 
 # A region's estimator is chosen from its own trial pixels only when it has this many;
 # with fewer it takes the pilot's (a handful of 8-sample pixels cannot rank estimators).

@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from manylights.errors import ManylightsError
-from manylights.render.options import RenderOptions
+from manylights.renderer.options import RenderOptions
 
 MAX_REGION_ID = 65535
 # Grey mask values up to this are read as region ids; above it a mask is a palette.

@@ -24,16 +24,17 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from manylights import __version__
-from manylights.render.accumulate import Accumulator
+from manylights.renderer.accumulate import Accumulator
 from manylights.errors import ManylightsError
-from manylights.render.program import render_program_spec, resolve_integrator
-from manylights.render.options import RenderOptions
-from manylights.render.progress import Progress
+from manylights.renderer.program import render_program_spec, resolve_integrator
+from manylights.renderer.options import RenderOptions
+from manylights.renderer.progress import Progress
 from manylights.selective.allocation import (Trial, allocate, allocate_levels, choose_estimators,
                          image_tile_order, option_label, tile_order, trial_pixels)
 from manylights.selective.plan import (AUTO, OPTION_KEYS, MaskMap, Plan, ShapesMap, VarianceMap, box_filter, id_dtype,
                       load_plan, max_filter, relative_variance)
-from manylights.render.renderer import DeviceScene, DeviceSums, Renderer, RenderResult, pass_counts
+from manylights.renderer.passes import DeviceScene, DeviceSums, Renderer, pass_counts
+from manylights.renderer.loop import RenderResult
 from manylights.scene.model import Scene
 
 

@@ -7,8 +7,8 @@ normal, and the light shadowed itself)."""
 import numpy as np
 import pyopencl as cl
 
-from manylights.render.options import RenderOptions
-from manylights.render.renderer import Renderer
+from manylights.renderer.options import RenderOptions
+from manylights.renderer.passes import Renderer
 from manylights.scene.mitsuba_xml import parse_scene_string
 
 from clprograms import build_test_program

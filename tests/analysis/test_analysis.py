@@ -121,7 +121,7 @@ def test_variance_of_mean_agrees_with_across_runs_variance(small_cornell, estima
     chi2(15)/15 (mean 1, sd 0.37), so over ~1000 pixels the mean ratio to the estimate has
     sd ~0.012; the estimate's own noise adds an upward bias of a few percent. +-15 % is far
     outside both, and the library's stated bound must hold too."""
-    from manylights.render.options import RenderOptions
+    from manylights.renderer.options import RenderOptions
     study = variance.render_variance_study(small_cornell, RenderOptions(estimator=estimator),
                                            spp=16, runs=16, seed=100)
     s = study["summary"]
@@ -239,7 +239,7 @@ def test_crop_window_finds_the_error():
 
 
 def test_time_budgets_render_until_spent(small_cornell):
-    from manylights.render.renderer import render
+    from manylights.renderer.loop import render
     ref_res = render(small_cornell, "all", spp=4, seed=999)
     ref = compare.Reference(ref_res.mean, ref_res.variance, "test", None, "rendered")
     rows = compare.run_comparison(small_cornell, ["uniform"], [0.02, 0.06], ref,

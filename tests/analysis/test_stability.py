@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from manylights.analysis import stability as st
-from manylights.render.renderer import DeviceScene, Renderer, render
+from manylights.renderer.passes import DeviceScene, Renderer
+from manylights.renderer.loop import render
 
 FAST = ("one-light", "decades-12", "zero-power", "grazing", "far-coordinates")
 W, H, SPP, REF_SPP = 24, 18, 16, 32

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from manylights.render.records import LUMINANCE, camera_record, light_power
+from manylights.renderer.records import LUMINANCE, camera_record, light_power
 from manylights.scene.generate import ManyLightsSpec, many_lights_xml
 from manylights.scene.model import Sensor
 from manylights.scene.mitsuba_xml import load_scene, parse_scene_string
@@ -26,7 +26,7 @@ CORNELL = ROOT / "scenes" / "cornell-36.xml"
 
 
 def our_ray(rec, px, py):
-    """The primary ray direction of cl/render/camera.cl through film point (px, py)."""
+    """The primary ray direction of cl/renderer/camera.cl through film point (px, py)."""
     sx = (2.0 * px / rec["width"] - 1.0) * rec["tan_x"]
     sy = (1.0 - 2.0 * py / rec["height"]) * rec["tan_y"]
     d = rec["forward"] + sx * rec["right"] + sy * rec["up"]

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from manylights.render.output import read_exr
+from manylights.renderer.output import read_exr
 
 ROOT = Path(__file__).resolve().parents[2]
 CORNELL = ROOT / "scenes" / "cornell-36.xml"
@@ -99,7 +99,7 @@ def test_srgb_curve_matches_colour_science():
     """The PNG preview's sRGB transfer function is colour-science's, to float64 rounding."""
     import colour
 
-    from manylights.render.output import srgb_encode, to_srgb8
+    from manylights.renderer.output import srgb_encode, to_srgb8
     x = np.concatenate([np.linspace(0, 1, 10001), [0.0031308, np.nextafter(0.0031308, 1)]])
     np.testing.assert_allclose(srgb_encode(x), colour.cctf_encoding(x, function="sRGB"),
                                rtol=1e-12, atol=1e-15)

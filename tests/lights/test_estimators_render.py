@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 from manylights.analysis.stats import normal_sf, sidak_alpha, tile_z_test
-from manylights.render.options import RenderOptions
-from manylights.render.renderer import DeviceScene, Renderer, render
+from manylights.renderer.options import RenderOptions
+from manylights.renderer.passes import DeviceScene, Renderer
+from manylights.renderer.loop import render
 from manylights.scene.mitsuba_xml import load_scene
 
 ROOT = Path(__file__).resolve().parents[2]

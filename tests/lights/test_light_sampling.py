@@ -8,7 +8,7 @@ import pyopencl as cl
 import pytest
 
 from manylights.analysis.stats import chi2_test
-from manylights.render.records import light_records
+from manylights.renderer.records import light_records
 from manylights.scene.model import LIGHT_PARALLELOGRAM, LIGHT_POINT, LIGHT_TRIANGLE, Lights
 
 from clprograms import build_test_program

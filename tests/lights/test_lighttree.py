@@ -13,8 +13,8 @@ import pytest
 
 import manylights.lights.tree as lighttree
 from manylights.analysis.stats import chi2_test, sidak_alpha
-from manylights.render.records import LIGHT_TREE_NODE_DTYPE, light_power, light_records
-from manylights.render.program import COMMON_HEAD
+from manylights.renderer.records import LIGHT_TREE_NODE_DTYPE, light_power, light_records
+from manylights.renderer.program import COMMON_HEAD
 from manylights.lights.tree import (DEPTH_LIMIT, NOT_IN_TREE, bounding_spheres, build_light_tree,
                                   light_bounds, node_importance)
 from manylights.scene.model import LIGHT_PARALLELOGRAM, LIGHT_POINT, LIGHT_TRIANGLE, Lights

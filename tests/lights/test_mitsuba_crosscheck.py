@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from manylights.render.accumulate import Accumulator
+from manylights.renderer.accumulate import Accumulator
 from manylights.analysis.stats import normal_sf, sidak_alpha, tile_z_test
-from manylights.render.renderer import Renderer
+from manylights.renderer.passes import Renderer
 from manylights.scene.mitsuba_xml import load_scene
 
 mi = pytest.importorskip("mitsuba")

@@ -6,9 +6,9 @@ from pathlib import Path
 import pyopencl as cl
 import pytest
 
-from manylights.render import device
+from manylights.renderer import device
 
-from manylights.render import program as kernels
+from manylights.renderer import program as kernels
 from manylights.errors import ManylightsError
 from manylights.scene.mitsuba_xml import load_scene
 

@@ -10,9 +10,9 @@ import pytest
 
 distributed = pytest.importorskip("distributed")
 
-from manylights.render.distributed import parse_cluster, render_distributed  # noqa: E402
+from manylights.renderer.distributed import parse_cluster, render_distributed  # noqa: E402
 from manylights.errors import ManylightsError  # noqa: E402
-from manylights.render.renderer import render  # noqa: E402
+from manylights.renderer.loop import render  # noqa: E402
 from manylights.scene.mitsuba_xml import load_scene  # noqa: E402
 
 SCENE = Path(__file__).resolve().parents[2] / "scenes" / "cornell-36.xml"
@@ -33,7 +33,7 @@ def reference(scene):
 
 @pytest.fixture(scope="module")
 def client():
-    from manylights.render.distributed import open_cluster
+    from manylights.renderer.distributed import open_cluster
     with open_cluster("local:2") as c:
         c.wait_for_workers(2, timeout=60)
         yield c
@@ -65,7 +65,7 @@ def test_same_image_as_single_process(scene, reference, client):
 
 
 def test_workers_have_own_pocl_cache_and_thread_cap(scene, client):
-    from manylights.render.distributed import warm_up
+    from manylights.renderer.distributed import warm_up
     info = warm_up(client, scene, "uniform")
     dirs = {i["pocl_cache_dir"] for i in info}
     assert len(info) == 2 and len(dirs) == 2 and None not in dirs

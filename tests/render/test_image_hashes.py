@@ -50,8 +50,8 @@ CASES = _cases()
 
 
 def render_case(case: dict):
-    from manylights.render.options import RenderOptions
-    from manylights.render.renderer import render
+    from manylights.renderer.options import RenderOptions
+    from manylights.renderer.loop import render
     from manylights.selective.render import render_adaptive, render_selective
     from manylights.scene.mitsuba_xml import load_scene
 
@@ -83,7 +83,7 @@ def fingerprint(result) -> tuple[str, list[float]]:
 
 
 def _device() -> str:
-    from manylights.render.device import get_context
+    from manylights.renderer.device import get_context
     return str(get_context(None)[2])
 
 

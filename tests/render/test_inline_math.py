@@ -6,7 +6,7 @@ survives tiny and huge vectors and keeps the zero vector."""
 import numpy as np
 import pyopencl as cl
 
-from manylights.render.program import COMMON_HEAD
+from manylights.renderer.program import COMMON_HEAD
 
 from clprograms import build_test_program
 
@@ -118,9 +118,10 @@ def test_programs_without_the_inline_builtins_render_the_same_image(monkeypatch)
     that program compiles and renders the same image up to float rounding."""
     from pathlib import Path
 
-    from manylights.render import program as kernels
-    from manylights.render.options import RenderOptions
-    from manylights.render.renderer import Renderer, render
+    from manylights.renderer import program as kernels
+    from manylights.renderer.options import RenderOptions
+    from manylights.renderer.passes import Renderer
+    from manylights.renderer.loop import render
     from manylights.scene.mitsuba_xml import load_scene
     scene = load_scene(Path(__file__).resolve().parents[2] / "scenes" / "cornell-36.xml")
     scene.sensor.width, scene.sensor.height = 32, 24

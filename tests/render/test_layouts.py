@@ -3,7 +3,7 @@
 import numpy as np
 import pyopencl as cl
 
-from manylights.render.records import STRUCTS
+from manylights.renderer.records import STRUCTS
 
 from clprograms import build_test_program
 

@@ -12,13 +12,13 @@ from pathlib import Path
 import pytest
 
 from manylights.lights import registry as estimators
-from manylights.render.program import COMMON_HEAD, cl_source
+from manylights.renderer.program import COMMON_HEAD, cl_source
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
 def all_cl_files():
-    files = set(COMMON_HEAD) | {"lights/select_one.cl", "render/render.cl", "integrators/direct.cl"}
+    files = set(COMMON_HEAD) | {"lights/select_one.cl", "renderer/render_pass.cl", "integrators/direct.cl"}
     files |= {e.source for e in estimators.REGISTRY.values()}
     return sorted(files)
 
@@ -39,7 +39,7 @@ def test_sources_found_from_a_built_wheel(tmp_path):
         z.extractall(site)
     for f in all_cl_files():
         assert f"manylights/cl/{f}" in names, f
-    code = ("import manylights, manylights.render.program as k, sys; "
+    code = ("import manylights, manylights.renderer.program as k, sys; "
             "assert manylights.__file__.startswith(sys.argv[1]), manylights.__file__; "
             f"[k.cl_source(f) for f in {all_cl_files()!r}]; print('ok')")
     # -S: no site initialisation, so the editable install's import hook is not loaded; the

@@ -4,9 +4,10 @@ from pathlib import Path
 
 import numpy as np
 
-from manylights.render.accumulate import Accumulator
+from manylights.renderer.accumulate import Accumulator
 from manylights.analysis.stats import normal_sf, sidak_alpha, tile_z_test
-from manylights.render.renderer import Renderer, render
+from manylights.renderer.passes import Renderer
+from manylights.renderer.loop import render
 from manylights.scene.mitsuba_xml import load_scene
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -58,7 +59,7 @@ def test_device_sums_leave_non_finite_samples_out_and_count_them():
 
     import pyopencl as cl
 
-    from manylights.render.program import build
+    from manylights.renderer.program import build
     scene = small(load_scene(CORNELL), 16, 12)
     r = Renderer(scene, "uniform")
     r.spec = dataclasses.replace(r.spec, defines=r.spec.defines + ("INJECT_NONFINITE_PIXEL=37",))

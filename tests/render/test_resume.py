@@ -10,8 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from manylights.render.output import RESUME_ATTRIBUTE, read_accumulators, read_exr, resume_path
-from manylights.render.renderer import Renderer, render
+from manylights.renderer.output import RESUME_ATTRIBUTE, read_accumulators, read_exr, resume_path
+from manylights.renderer.passes import Renderer
+from manylights.renderer.loop import render
 from manylights.scene.mitsuba_xml import load_scene
 
 ROOT = Path(__file__).resolve().parents[2]

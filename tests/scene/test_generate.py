@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from manylights.render.records import camera_record, light_power
+from manylights.renderer.records import camera_record, light_power
 from manylights.accel.bvh import intersect_brute
 from manylights.cli import main as cli_main
 from manylights.errors import ManylightsError

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from manylights.render import memory
+from manylights.renderer import memory
 
 from manylights.scene import meshes
 from manylights.errors import ManylightsError, SceneError
@@ -35,7 +35,7 @@ def random_scene(num_triangles: int, num_lights: int) -> Scene:
 
 
 def test_estimates_within_2x_of_measured():
-    from manylights.render.renderer import DeviceScene
+    from manylights.renderer.passes import DeviceScene
     T, N = 10_000, 2_000
     tracemalloc.start()
     try:
@@ -54,7 +54,7 @@ def test_estimates_within_2x_of_measured():
 
 
 def test_check_scene_fits_refuses_1e10_triangles_on_the_device():
-    from manylights.render.device import get_context
+    from manylights.renderer.device import get_context
     ctx = get_context()[0]
     dev = ctx.devices[0]
     with pytest.raises(ManylightsError) as e:
@@ -77,7 +77,7 @@ def test_check_scene_fits_refuses_on_the_host():
 
 
 def test_check_pass_fits():
-    from manylights.render.device import get_context
+    from manylights.renderer.device import get_context
     dev = get_context()[0].devices[0]
     with pytest.raises(ManylightsError, match="--pass-size") as e:
         memory.check_pass_fits(1 << 20, 1 << 20, dev)
@@ -179,7 +179,7 @@ def test_device_memory_errors_passes_others_through():
 def test_device_out_of_memory_while_uploading_is_a_clear_error(monkeypatch):
     import pyopencl as cl
 
-    import manylights.render.renderer as R
+    import manylights.renderer.passes as R
 
     def no_memory(*args, **kwargs):
         raise cl.MemoryError("clCreateBuffer failed: MEM_OBJECT_ALLOCATION_FAILURE")
@@ -190,7 +190,7 @@ def test_device_out_of_memory_while_uploading_is_a_clear_error(monkeypatch):
 
 
 def test_an_oversized_pass_is_refused_before_allocating():
-    import manylights.render.renderer as R
+    import manylights.renderer.passes as R
     r = R.Renderer(random_scene(1000, 10), "uniform")
     with pytest.raises(ManylightsError, match="--pass-size"):
         r.run_pass(0, 0, 1 << 26)
@@ -198,7 +198,7 @@ def test_an_oversized_pass_is_refused_before_allocating():
 
 
 def test_a_scene_too_big_for_the_device_is_refused_before_the_bvh(monkeypatch):
-    import manylights.render.renderer as R
+    import manylights.renderer.passes as R
     s = random_scene(100, 10)
     monkeypatch.setattr(type(s), "num_triangles", property(lambda self: 10**10))
     with pytest.raises(ManylightsError, match="GiB of device memory"):

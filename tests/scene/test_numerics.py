@@ -4,9 +4,9 @@ overflow at extreme radiance. (A uniform number never reaching 1 is tested in te
 import numpy as np
 import pytest
 
-from manylights.render.accumulate import Accumulator
+from manylights.renderer.accumulate import Accumulator
 from manylights.lights.alias import build_alias_table, alias_pmf
-from manylights.render.records import light_power
+from manylights.renderer.records import light_power
 from manylights.lights.tree import build_light_tree
 from manylights.scene.model import LIGHT_PARALLELOGRAM, Lights
 

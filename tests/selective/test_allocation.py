@@ -6,7 +6,7 @@ import pytest
 
 from manylights.selective.allocation import (MIN_TRIAL_PIXELS, Trial, allocate, allocate_levels,
                                    choose_estimators, option_label, tile_order, trial_pixels)
-from manylights.render.options import RenderOptions
+from manylights.renderer.options import RenderOptions
 
 
 def test_trial_pixels_one_per_block_inside_the_image():

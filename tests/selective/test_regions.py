@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from manylights.errors import ManylightsError
-from manylights.render.options import RenderOptions
+from manylights.renderer.options import RenderOptions
 from manylights.selective.plan import (Disc, MaskMap, Plan, Rect, Region, ShapesMap, VarianceMap,
                                 check_map, foveated_map, load_plan, overlay_borders, read_mask,
                                 rect_map, region_borders, relative_variance, variance_map)

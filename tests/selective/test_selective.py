@@ -9,12 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from manylights.render import program as kernels
-from manylights.render.options import RenderOptions
-from manylights.render.output import read_exr
+from manylights.renderer import program as kernels
+from manylights.renderer.options import RenderOptions
+from manylights.renderer.output import read_exr
 from manylights.selective.plan import (Disc, Plan, Rect, Region, ShapesMap, VarianceMap,
                                 relative_variance)
-from manylights.render.renderer import DeviceScene, Renderer, render
+from manylights.renderer.passes import DeviceScene, Renderer
+from manylights.renderer.loop import render
 from manylights.selective.render import relative_error, render_adaptive, render_selective
 from manylights.scene.mitsuba_xml import load_scene
 

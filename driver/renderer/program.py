@@ -16,7 +16,7 @@ from importlib import resources
 
 from manylights.lights import registry as est
 from manylights.errors import ManylightsError
-from manylights.render.options import RenderOptions
+from manylights.renderer.options import RenderOptions
 from manylights.scene.model import LIGHT_PARALLELOGRAM, LIGHT_POINT, LIGHT_TRIANGLE, Scene
 
 LIGHT_DEFINES = {LIGHT_PARALLELOGRAM: "HAVE_LIGHT_PARALLELOGRAM",
@@ -24,7 +24,7 @@ LIGHT_DEFINES = {LIGHT_PARALLELOGRAM: "HAVE_LIGHT_PARALLELOGRAM",
                  LIGHT_POINT: "HAVE_LIGHT_POINT"}
 
 # Files every render program uses, in dependency order, before the estimator's own files.
-COMMON_HEAD = ["types.cl", "rng.cl", "accel/geometry.cl", "accel/bvh.cl", "render/camera.cl",
+COMMON_HEAD = ["types.cl", "rng.cl", "accel/geometry.cl", "accel/bvh.cl", "renderer/camera.cl",
                "lights/point_on_light.cl", "lights/estimator.cl", "integrators/nee.cl"]
 
 
@@ -107,7 +107,7 @@ def render_program_spec(scene: Scene, options: RenderOptions | str) -> ProgramSp
     if e.selects_one:
         files.append("lights/select_one.cl")
     integrator, max_depth = resolve_integrator(scene, options)
-    files += [f"integrators/{integrator}.cl", "render/render.cl"]
+    files += [f"integrators/{integrator}.cl", "renderer/render_pass.cl"]
     defines.append("INTEGRATOR_" + integrator.upper())
     if integrator == "path":
         defines += [f"MAX_DEPTH={max_depth}", f"RR_DEPTH={options.rr_depth}"]

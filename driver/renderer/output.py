@@ -181,7 +181,7 @@ def write_accumulators(path, acc, record: dict) -> None:
 
 def read_accumulators(path):
     """(Accumulator, record) from a file of write_accumulators."""
-    from manylights.render.accumulate import Accumulator
+    from manylights.renderer.accumulate import Accumulator
     try:
         with np.load(path, allow_pickle=False) as z:
             s, s2, count = z["sum"], z["sum_sq"], z["count"]

@@ -43,10 +43,10 @@ import threading
 import time
 from types import SimpleNamespace
 
-from manylights.render.accumulate import Accumulator
+from manylights.renderer.accumulate import Accumulator
 from manylights.errors import ManylightsError
-from manylights.render.options import RenderOptions
-from manylights.render.progress import Progress
+from manylights.renderer.options import RenderOptions
+from manylights.renderer.progress import Progress
 
 DEFAULT_LOCAL_WORKERS = 2
 # Passes in flight at once per worker: enough to keep every worker fed while results travel,
@@ -161,7 +161,7 @@ def _worker_renderer(scene_bytes: bytes, token: str, options: RenderOptions,
     with _LOCK:
         r = _RENDERERS.get(key)
         if r is None:
-            from manylights.render.renderer import DeviceScene, Renderer
+            from manylights.renderer.passes import DeviceScene, Renderer
             # One DeviceScene per (scene, device), shared by the option sets of one scene.
             ds = next((v.device_scene for (t, _, d), v in _RENDERERS.items()
                        if t == token and d == device), None)
@@ -255,8 +255,8 @@ def scene_pickle(scene) -> tuple[bytes, str]:
 def _client_stub(scene, options: RenderOptions):
     """What the client needs of a Renderer without OpenCL: estimator, program spec, pass size."""
     from manylights.lights import registry as est
-    from manylights.render.program import render_program_spec
-    from manylights.render.renderer import Renderer
+    from manylights.renderer.program import render_program_spec
+    from manylights.renderer.passes import Renderer
     stub = SimpleNamespace(scene=scene, options=options, estimator=est.get(options.estimator),
                            spec=render_program_spec(scene, options),
                            num_pixels=scene.sensor.width * scene.sensor.height)
@@ -278,7 +278,7 @@ def render_distributed(scene, options: RenderOptions | str = "uniform", client=N
     'platform: name'). `on_pass(info)` is called on the client after each pass is merged.
     Resuming, as render(): `accumulator` holds samples 0 .. start_sample - 1 of every pixel.
     Returns a RenderResult equal bit for bit to render(scene, options, spp, seed)'s."""
-    from manylights.render.renderer import RenderResult, run_record
+    from manylights.renderer.loop import RenderResult, run_record
     if client is None:
         if cluster is None:
             raise ManylightsError("render_distributed needs a client or a cluster")
