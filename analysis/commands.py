@@ -7,7 +7,7 @@ import math
 import sys
 from pathlib import Path
 
-from manylights.cli import add_render_options, parse_defines, render_options
+from manylights.arguments import add_render_options, parse_defines, render_options
 from manylights.errors import ManylightsError
 
 DEFAULT_SPP_BUDGETS = "1,2,4,8,16"
