@@ -1,5 +1,5 @@
-"""The pass loop of a plain render: passes of samples in sample order, merged in float64,
-with progress and interruption, and the run record.
+"""The plain render, and the resumed one: passes of all pixels in sample order, handed to
+the pass loop (manylights.renderer.passloop), and the run record.
 
 A pass is (seed, first sample index, sample count, pixel list): any process holding the
 scene can render any pass, and the result depends only on those numbers.
@@ -10,6 +10,7 @@ from __future__ import annotations
 import platform
 import time
 from dataclasses import dataclass, field
+from typing import Iterator
 
 import numpy as np
 
@@ -17,7 +18,9 @@ from manylights import __version__
 from manylights.errors import ManylightsError
 from manylights.renderer.accumulate import Accumulator
 from manylights.renderer.options import RenderOptions
-from manylights.renderer.passes import COUNTERS, DeviceSums, Renderer
+from manylights.renderer.passes import Renderer
+from manylights.renderer.passloop import (LoopResult, Pass, Sink, check_spp, run_passes,
+                                          sample_passes, start_accumulator)
 from manylights.renderer.progress import Progress
 from manylights.scene.model import Scene
 
@@ -52,61 +55,47 @@ def render(scene: Scene, options: RenderOptions | str = "uniform", spp: int | No
     `device_sums`: keep the sums on the device (render_pass_sums) rather than copying every
     sample to the host; the same image bit for bit. Default: where the device has doubles."""
     wall0 = time.perf_counter()
-    spp = scene.sensor.spp if spp is None else int(spp)
-    if spp < 1:
-        raise ManylightsError(f"spp must be at least 1 (got {spp})")
-    if spp > 2**32:  # sample indices are 32-bit: fail now, not after 2^32 samples
-        raise ManylightsError(f"spp must be at most 2^32 = {2**32} (got {spp})")
+    spp = check_spp(scene.sensor.spp if spp is None else spp)
     r = renderer or Renderer(scene, options, device)
     k = pass_size or r.default_pass_size()
-    if accumulator is None:
-        if start_sample != 0:
-            raise ManylightsError("resuming at a sample index needs the accumulators")
-        acc = Accumulator(r.num_pixels)
-    else:
-        acc = accumulator
-        if acc.num_pixels != r.num_pixels or not 0 <= start_sample < spp:
-            raise ManylightsError(f"cannot resume: {acc.num_pixels} pixels, next sample "
-                                  f"{start_sample}, for a {r.num_pixels}-pixel render of {spp} spp")
-    bar = Progress(spp, enabled=progress)
-    kernel_seconds = 0.0
-    shadow_rays = 0
-    dropped = dict.fromkeys(COUNTERS[1:], 0)
-    done = int(start_sample)
-    partial = False
+    acc = start_accumulator(r.num_pixels, spp, accumulator, start_sample)
     if device_sums is None:
         device_sums = r.sums_kernel is not None
     elif device_sums and r.sums_kernel is None:
         raise ManylightsError(f"{r.device_info} has no double precision for device sums")
-    sums = DeviceSums(r, acc) if device_sums else None
-    while done < spp:
-        count = min(k, spp - done)
-        if sums is not None:
-            res = r.run_pass_sums(sums, seed, done, count)
-        else:
-            res = r.run_pass(seed, done, count)
-            acc.add(res.samples)
-        kernel_seconds += res.kernel_seconds
-        shadow_rays += res.shadow_rays
-        for name, v in res.dropped.items():
-            dropped[name] += v
-        done += count
-        elapsed = time.perf_counter() - wall0
-        bar.update(done, done * r.num_pixels / max(elapsed, 1e-9))
-        if done < spp and should_stop is not None and should_stop():
-            partial = True
-            break
-    if sums is not None:
-        sums.read_back()
-    wall = time.perf_counter() - wall0
+    sink = Sink(acc, r if device_sums else None)
+    bar = Progress(spp, enabled=progress)
+    out = run_passes(plain_passes(r, sink, seed, start_sample, spp, k), bar=bar,
+                     bar_at=start_sample, bar_step=lambda p: p.count, should_stop=should_stop)
     bar.close()
-    h, w = r.height, r.width
-    meta = run_record(scene, r.spec, r.options, spp_done=done, spp_requested=spp, seed=seed,
-                      pass_size=k, partial=partial, start_sample=start_sample, wall=wall,
-                      kernel_seconds=kernel_seconds, compile_seconds=r.compile_seconds,
-                      bvh_seconds=r.bvh_seconds, shadow_rays=shadow_rays, dropped=dropped,
-                      nonfinite=acc.nonfinite, device=str(r.device_info),
-                      device_version=r.device_info.version)
+    return plain_result(scene, r.spec, r.options, acc, out, seed=seed, spp=spp,
+                        start_sample=start_sample, pass_size=k,
+                        wall=time.perf_counter() - wall0, compile_seconds=r.compile_seconds,
+                        bvh_seconds=r.bvh_seconds, device=str(r.device_info),
+                        device_version=r.device_info.version)
+
+
+def plain_passes(renderer, sink: Sink, seed: int, start: int, spp: int,
+                 pass_size: int) -> Iterator[Pass]:
+    """Samples start .. spp - 1 of every pixel, `pass_size` at a time."""
+    for s0, count in sample_passes(start, spp, pass_size):
+        yield Pass(renderer, seed, s0, count, sink)
+
+
+def plain_result(scene: Scene, spec, options: RenderOptions, acc: Accumulator,
+                 out: LoopResult, *, seed: int, spp: int, start_sample: int, pass_size: int,
+                 wall: float, compile_seconds: float, bvh_seconds: float, device: str,
+                 device_version: str) -> RenderResult:
+    """The RenderResult of a plain render's pass loop, with its run record."""
+    t = out.tally
+    done = t.end if t.passes else int(start_sample)
+    meta = run_record(scene, spec, options, spp_done=done, spp_requested=spp, seed=seed,
+                      pass_size=pass_size, partial=out.partial, start_sample=start_sample,
+                      wall=wall, kernel_seconds=t.kernel_seconds,
+                      compile_seconds=compile_seconds, bvh_seconds=bvh_seconds,
+                      shadow_rays=t.shadow_rays, dropped=t.dropped, nonfinite=acc.nonfinite,
+                      device=device, device_version=device_version)
+    h, w = scene.sensor.height, scene.sensor.width
     return RenderResult(acc.mean().reshape(h, w, 3), acc.variance_of_mean().reshape(h, w, 3),
                         acc.count.reshape(h, w), meta, accumulator=acc)
 
