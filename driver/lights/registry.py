@@ -62,3 +62,14 @@ def get(name: str) -> Estimator:
 
 def define_name(name: str) -> str:
     return "ESTIMATOR_" + name.upper().replace("-", "_")
+
+
+# RenderOptions fields that only some estimators read, and which read them.
+ESTIMATOR_OPTIONS = {"candidates": ("ris",), "ris_source": ("ris",)}
+
+
+def option_record(options) -> dict:
+    """The estimator-dependent options of a run record: each field of ESTIMATOR_OPTIONS, with
+    its value where `options.estimator` reads it and None where it does not."""
+    return {k: getattr(options, k) if options.estimator in users else None
+            for k, users in ESTIMATOR_OPTIONS.items()}

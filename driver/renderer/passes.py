@@ -16,7 +16,7 @@ from manylights.renderer.records import camera_record, light_power, light_record
 from manylights.accel.bvh import build_bvh
 from manylights.renderer.device import get_context
 from manylights.errors import ManylightsError
-from manylights.renderer.program import build, render_program_spec
+from manylights.renderer.program import build, render_program_spec, resolve_integrator
 from manylights.renderer.memory import check_pass_fits, check_scene_fits, device_memory_errors
 from manylights.renderer.options import RenderOptions
 from manylights.scene.model import Scene
@@ -68,6 +68,29 @@ def light_structures(scene: Scene, names, bvh=None) -> dict[str, np.ndarray]:
         tree = build_light_tree(scene.lights)
         out["tree"], out["tree_trails"] = tree.nodes, tree.trails
     return out
+
+
+def shadow_rays_per_sample(scene: Scene, options: RenderOptions) -> int:
+    """Roughly the shadow rays (or work of the same cost) per camera sample, for sizing
+    passes."""
+    e = est.get(options.estimator)
+    n = max(len(scene.lights), 1)
+    per_vertex = options.shadow_rays * (n if e.name == "all" else 1)
+    cost = {"contribution": n // 8, "contribution-cdf": n // 8,
+            "ris": options.candidates // 4}.get(e.name, 0)
+    integrator, _ = resolve_integrator(scene, options)
+    depth = 1 if integrator == "direct" else 3
+    return max(1, (per_vertex + cost) * depth)
+
+
+def default_pass_size(scene: Scene, options: RenderOptions | str,
+                      num_pixels: int | None = None) -> int:
+    """Samples per pixel of one pass over `num_pixels` pixels (default: the whole film), so
+    that a pass is about SAMPLES_PER_PASS shadow rays: needs no device, no Renderer."""
+    if isinstance(options, str):
+        options = RenderOptions(estimator=options)
+    n = num_pixels or scene.sensor.width * scene.sensor.height
+    return max(1, SAMPLES_PER_PASS // (n * shadow_rays_per_sample(scene, options)))
 
 
 @device_memory_errors("uploading the scene")
@@ -194,16 +217,10 @@ class Renderer:
     @property
     def shadow_rays_per_sample(self) -> int:
         """Roughly the shadow rays per camera sample, for sizing passes."""
-        n = max(len(self.scene.lights), 1)
-        per_vertex = self.options.shadow_rays * (n if self.estimator.name == "all" else 1)
-        cost = {"contribution": n // 8, "contribution-cdf": n // 8,
-                "ris": self.options.candidates // 4}.get(self.estimator.name, 0)
-        depth = 1 if "INTEGRATOR_DIRECT" in self.spec.defines else 3
-        return max(1, (per_vertex + cost) * depth)
+        return shadow_rays_per_sample(self.scene, self.options)
 
     def default_pass_size(self, num_pixels: int | None = None) -> int:
-        n = num_pixels or self.num_pixels
-        return max(1, SAMPLES_PER_PASS // (n * self.shadow_rays_per_sample))
+        return default_pass_size(self.scene, self.options, num_pixels or self.num_pixels)
 
     def _device_copy(self, a: np.ndarray):
         """A read-only device copy of uint32 array `a`, kept for the arrays used most
