@@ -1,7 +1,8 @@
-"""Rendering on a Dask cluster: passes farmed out to worker processes, merged in order.
+"""Rendering on a Dask cluster: the plain render's passes, rendered by worker processes and
+merged by the client through the pass loop (manylights.renderer.passloop), in order.
 
-A pass is (seed, first sample index, count); any process holding the scene can render any
-pass (see render.py), so the client ships the Scene (numpy arrays and dataclasses: it
+A pass is (seed, first sample index, count, pixels, ranges); any process holding the scene
+can render any pass, so the client ships the Scene (numpy arrays and dataclasses: it
 pickles; a scene changed after loading, e.g. a smaller film, goes as it is): every pass task
 carries the pickled bytes (13 KB for cornell-36, 450 KB for many-1000, against 12 MB of
 samples coming back from a 16-spp pass at 256x256) and a token (a hash of them), and a
@@ -11,12 +12,13 @@ Each worker builds its OpenCL context, program and scene buffers once, on its fi
 and keeps the Renderer in a module-level cache keyed by (token, options, device), the
 latest few scenes only; OpenCL contexts never cross a process boundary.
 
-The client merges passes in float64 *in sample order*: passes that complete early are held
-until every earlier pass has been merged, so the image is bit for bit the single-process
-render's with the same seed and spp, whatever the number of workers, the order in which
-passes finish, or a worker lost mid-render (its pass is computed again elsewhere: the
-scheduler reschedules the tasks of a lost worker, and a pass that ends in an error or in
-`KilledWorker` is resubmitted by the client, up to `resubmits` times).
+The client merges passes in float64 *in sample order* (ClusterExecutor, the pass loop's
+executor here): passes that complete early are held until every earlier pass has been
+merged, so the image is bit for bit the single-process render's with the same seed and
+spp, whatever the number of workers, the order in which passes finish, or a worker lost
+mid-render (its pass is computed again elsewhere: the scheduler reschedules the tasks of a
+lost worker, and a pass that ends in an error or in `KilledWorker` is resubmitted by the
+client, up to `resubmits` times).
 
 Each worker gets its own PoCL kernel cache (POCL_CACHE_DIR, a fresh temporary folder) and
 a cap on PoCL's threads (POCL_MAX_PTHREAD_COUNT and POCL_CPU_MAX_CU_NUM = the worker's
@@ -41,11 +43,15 @@ import shutil
 import tempfile
 import threading
 import time
-from types import SimpleNamespace
+from dataclasses import dataclass
+
+import numpy as np
 
 from manylights.renderer.accumulate import Accumulator
 from manylights.errors import ManylightsError
 from manylights.renderer.options import RenderOptions
+from manylights.renderer.passes import PassResult, default_pass_size
+from manylights.renderer.passloop import Sink, check_spp, run_passes, start_accumulator
 from manylights.renderer.progress import Progress
 
 DEFAULT_LOCAL_WORKERS = 2
@@ -178,18 +184,20 @@ def _worker_renderer(scene_bytes: bytes, token: str, options: RenderOptions,
 
 
 def render_pass_task(scene_bytes: bytes, token: str, options: RenderOptions,
-                     device: str | None, seed: int, sample0: int, count: int) -> dict:
-    """One pass on this worker: samples sample0 .. sample0 + count - 1 of every pixel.
-    `scene_bytes` (the pickled Scene) is unpickled only when this worker has no Renderer
-    for `token` yet."""
+                     device: str | None, seed: int, sample0: int, count: int,
+                     pixels: np.ndarray | None = None, ranges: np.ndarray | None = None) -> dict:
+    """One pass on this worker: samples sample0 .. sample0 + count - 1 of `pixels` (default:
+    every pixel; with `ranges`, as Renderer.run_pass). `scene_bytes` (the pickled Scene) is
+    unpickled only when this worker has no Renderer for `token` yet."""
     t0 = time.perf_counter()
     r = _worker_renderer(scene_bytes, token, options, device)
     setup = time.perf_counter() - t0
-    res = r.run_pass(seed, sample0, count)
+    res = r.run_pass(seed, sample0, count, pixels, ranges=ranges)
     return {
         "sample0": sample0, "count": count, "samples": res.samples,
         "shadow_rays": res.shadow_rays, "dropped": res.dropped,
-        "kernel_seconds": res.kernel_seconds, "task_seconds": time.perf_counter() - t0, "setup_seconds": setup,
+        "kernel_seconds": res.kernel_seconds, "task_seconds": time.perf_counter() - t0,
+        "setup_seconds": setup,
         "compile_seconds": r.compile_seconds, "bvh_seconds": r.bvh_seconds,
         "device": str(r.device_info), "device_version": r.device_info.version,
         "host": platform.node(), "pid": os.getpid(),
@@ -252,17 +260,100 @@ def scene_pickle(scene) -> tuple[bytes, str]:
     return b, hashlib.sha256(b).hexdigest()[:24]
 
 
-def _client_stub(scene, options: RenderOptions):
-    """What the client needs of a Renderer without OpenCL: estimator, program spec, pass size."""
-    from manylights.lights import registry as est
-    from manylights.renderer.program import render_program_spec
-    from manylights.renderer.passes import Renderer
-    stub = SimpleNamespace(scene=scene, options=options, estimator=est.get(options.estimator),
-                           spec=render_program_spec(scene, options),
-                           num_pixels=scene.sensor.width * scene.sensor.height)
-    stub.shadow_rays_per_sample = Renderer.shadow_rays_per_sample.fget(stub)
-    stub.default_pass_size = lambda: Renderer.default_pass_size(stub)
-    return stub
+@dataclass(frozen=True, eq=False)
+class ClusterRenderer:
+    """What a pass renders with on a cluster, in place of a Renderer: each worker builds its
+    own (see _worker_renderer) from the pickled scene (`token`: a hash of it), the options
+    and the device."""
+    scene_bytes: bytes
+    token: str
+    options: RenderOptions
+    device: str | None
+
+
+class ClusterExecutor:
+    """The pass loop's executor on a Dask cluster: it pulls passes, keeps `window` of them in
+    flight on the workers, merges them into their sinks in the order pulled (holding those
+    that finish early) and yields them so. A pass that ends in an error (a ManylightsError
+    aside) or in `KilledWorker` is submitted again, up to `resubmits` times; `retries` are
+    the scheduler's own. When the loop stops pulling, the passes in flight are still merged.
+    `on_pass(info)` is called after each pass is merged. What it saw of the workers is kept
+    for the run record."""
+
+    def __init__(self, client, *, window: int, retries: int = 1, resubmits: int = 3,
+                 on_pass=None, name: str = "manylights"):
+        self.client, self.window, self.retries, self.resubmits = client, window, retries, resubmits
+        self.on_pass, self.name = on_pass, name
+        self.first: dict | None = None      # the first merged pass's worker record
+        self.workers_seen: set = set()      # (host, pid) of the processes that rendered passes
+        self.resubmitted = 0
+        self.merged = 0
+
+    def __call__(self, pull):
+        from distributed import as_completed
+        client, window = self.client, self.window
+        passes, attempts, index = [], {}, {}
+        ac = as_completed()
+        exhausted = False
+
+        def submit(i):
+            p, r = passes[i], passes[i].renderer
+            attempts[i] = attempts.get(i, 0) + 1
+            f = client.submit(render_pass_task, r.scene_bytes, r.token, r.options, r.device,
+                              p.seed, p.sample0, p.count, p.pixels, p.ranges,
+                              key=f"{self.name}-pass{i}-try{attempts[i]}",
+                              retries=self.retries, pure=False)
+            index[f.key] = i
+            ac.add(f)
+
+        def top_up():
+            # Keep `window` passes in flight; finished passes waiting for an earlier one count
+            # too, up to another window, so a slow pass cannot make them pile up unbounded.
+            nonlocal exhausted
+            while (not exhausted and len(index) < window
+                   and len(passes) < self.merged + 2 * window):
+                p = pull()
+                if p is None:
+                    exhausted = True
+                    break
+                passes.append(p)
+                submit(len(passes) - 1)
+
+        held: dict[int, dict] = {}
+        try:
+            top_up()
+            for f in ac:
+                i = index.pop(f.key)
+                try:
+                    out = f.result()
+                except Exception as e:  # noqa: BLE001 - KilledWorker, a lost connection, ...
+                    if isinstance(e, ManylightsError) or attempts[i] > self.resubmits:
+                        raise
+                    self.resubmitted += 1
+                    submit(i)
+                    continue
+                finally:
+                    f.release()
+                held[i] = out
+                while self.merged in held:
+                    out = held.pop(self.merged)
+                    p = passes[self.merged]
+                    p.sink.merge(p, out["samples"])
+                    self.first = self.first or out
+                    self.workers_seen.add((out["host"], out["pid"]))
+                    self.merged += 1
+                    if self.on_pass is not None:
+                        self.on_pass(dict(out, samples=None, index=self.merged - 1))
+                    yield p, PassResult(np.zeros((0, p.num_items, 3), np.float32),
+                                        out["shadow_rays"], out["kernel_seconds"],
+                                        out["dropped"]), out["task_seconds"]
+                top_up()
+                if exhausted and self.merged == len(passes):
+                    break
+        finally:
+            for f in list(ac.futures):
+                f.cancel()
+            ac.clear()
 
 
 def render_distributed(scene, options: RenderOptions | str = "uniform", client=None,
@@ -276,9 +367,11 @@ def render_distributed(scene, options: RenderOptions | str = "uniform", client=N
     Give a connected `client`, or `cluster` ('local[:N]', 'tcp://host:port') to open one for
     this render. `device` picks the OpenCL device on every worker (a substring of
     'platform: name'). `on_pass(info)` is called on the client after each pass is merged.
+    `should_stop()`: as render()'s; the passes already submitted are merged first.
     Resuming, as render(): `accumulator` holds samples 0 .. start_sample - 1 of every pixel.
     Returns a RenderResult equal bit for bit to render(scene, options, spp, seed)'s."""
-    from manylights.renderer.loop import RenderResult, run_record
+    from manylights.renderer.loop import plain_passes, plain_result
+    from manylights.renderer.program import render_program_spec
     if client is None:
         if cluster is None:
             raise ManylightsError("render_distributed needs a client or a cluster")
@@ -288,135 +381,43 @@ def render_distributed(scene, options: RenderOptions | str = "uniform", client=N
                                       should_stop=should_stop, retries=retries,
                                       resubmits=resubmits, in_flight=in_flight, on_pass=on_pass,
                                       accumulator=accumulator, start_sample=start_sample)
-    from distributed import as_completed
 
     wall0 = time.perf_counter()
     if isinstance(options, str):
         options = RenderOptions(estimator=options)
     options = options.validate()
-    spp = scene.sensor.spp if spp is None else int(spp)
-    if spp < 1:
-        raise ManylightsError(f"spp must be at least 1 (got {spp})")
-    if not (0 <= seed < 2**32 and spp <= 2**32):
-        raise ManylightsError("seed and sample indices must fit in 32 bits")
-    stub = _client_stub(scene, options)
-    k = int(pass_size or stub.default_pass_size())
-    w, h = scene.sensor.width, scene.sensor.height
+    spp = check_spp(scene.sensor.spp if spp is None else spp)
+    k = int(pass_size or default_pass_size(scene, options))
     start_sample = int(start_sample)
-    if accumulator is None:
-        if start_sample != 0:
-            raise ManylightsError("resuming at a sample index needs the accumulators")
-        acc = Accumulator(w * h)
-    else:
-        acc = accumulator
-        if acc.num_pixels != w * h or not 0 <= start_sample < spp:
-            raise ManylightsError(f"cannot resume: {acc.num_pixels} pixels, next sample "
-                                  f"{start_sample}, for a {w * h}-pixel render of {spp} spp")
-    passes = [(s0, min(k, spp - s0)) for s0 in range(start_sample, spp, k)]
+    acc = start_accumulator(scene.sensor.width * scene.sensor.height, spp, accumulator,
+                            start_sample)
     n_workers = max(1, len(client.scheduler_info().get("workers", {})))
-    window = in_flight or max(2, PASSES_IN_FLIGHT_PER_WORKER * n_workers)
-
     scene_bytes, token = scene_pickle(scene)
-    run = f"manylights-{token[:8]}-{seed}-{os.getpid()}-{time.monotonic_ns()}"
-    attempts = {}
-
-    def submit(i):
-        s0, c = passes[i]
-        attempts[i] = attempts.get(i, 0) + 1
-        return client.submit(render_pass_task, scene_bytes, token, options, device, seed, s0, c,
-                             key=f"{run}-pass{i}-try{attempts[i]}", retries=retries, pure=False)
-
+    executor = ClusterExecutor(
+        client, window=in_flight or max(2, PASSES_IN_FLIGHT_PER_WORKER * n_workers),
+        retries=retries, resubmits=resubmits, on_pass=on_pass,
+        name=f"manylights-{token[:8]}-{seed}-{os.getpid()}-{time.monotonic_ns()}")
+    program = ClusterRenderer(scene_bytes, token, options, device)
     bar = Progress(spp, enabled=progress)
-    index = {}
-    ac = as_completed()
-    next_submit = 0
-    while next_submit < min(window, len(passes)):
-        f = submit(next_submit)
-        index[f.key] = next_submit
-        ac.add(f)
-        next_submit += 1
-    held: dict[int, dict] = {}
-    merged = 0
-    done = start_sample
-    kernel_seconds = 0.0
-    shadow_rays = 0
-    dropped: dict[str, int] = {}
-    first = None
-    workers_seen = set()
-    resubmitted = 0
-    stopping = False
-    try:
-        for f in ac:
-            i = index.pop(f.key)
-            try:
-                out = f.result()
-            except Exception as e:  # noqa: BLE001 - KilledWorker, a lost connection, ...
-                if isinstance(e, ManylightsError) or attempts[i] > resubmits:
-                    raise
-                resubmitted += 1
-                g = submit(i)
-                index[g.key] = i
-                ac.add(g)
-                continue
-            finally:
-                f.release()
-            held[i] = out
-            while merged in held:
-                out = held.pop(merged)
-                acc.add(out["samples"])
-                kernel_seconds += out["kernel_seconds"]
-                shadow_rays += out["shadow_rays"]
-                for name, v in out["dropped"].items():
-                    dropped[name] = dropped.get(name, 0) + v
-                done += out["count"]
-                first = first or out
-                workers_seen.add((out["host"], out["pid"]))
-                merged += 1
-                bar.update(done, done * w * h / max(time.perf_counter() - wall0, 1e-9))
-                if on_pass is not None:
-                    on_pass(dict(out, samples=None, index=merged - 1))
-            if merged == len(passes):
-                break
-            if not stopping and should_stop is not None and should_stop():
-                # As Ctrl-C in a plain render: no new passes; those already submitted finish
-                # and are merged (in order), then the render ends, marked partial.
-                stopping = True
-            if stopping:
-                continue
-            # Keep `window` passes in flight; finished passes waiting for an earlier one count
-            # too, up to another window, so a slow pass cannot make them pile up unbounded.
-            while (next_submit < len(passes) and len(index) < window
-                   and next_submit < merged + 2 * window):
-                g = submit(next_submit)
-                index[g.key] = next_submit
-                ac.add(g)
-                next_submit += 1
-    finally:
-        for f in list(ac.futures):
-            f.cancel()
-        ac.clear()
-    partial = merged < len(passes)
-    wall = time.perf_counter() - wall0
+    out = run_passes(plain_passes(program, Sink(acc), seed, start_sample, spp, k),
+                     executor=executor, bar=bar, bar_at=start_sample,
+                     bar_step=lambda p: p.count, should_stop=should_stop)
     bar.close()
-    spec = stub.spec
-    meta = run_record(scene, spec, options, spp_done=done, spp_requested=spp, seed=seed,
-                      pass_size=k, partial=partial, start_sample=start_sample, wall=wall,
-                      kernel_seconds=kernel_seconds,
-                      compile_seconds=first["compile_seconds"] if first else 0.0,
-                      bvh_seconds=first["bvh_seconds"] if first else 0.0,
-                      shadow_rays=shadow_rays, dropped=dropped, nonfinite=acc.nonfinite,
-                      device=first["device"] if first else "",
-                      device_version=first["device_version"] if first else "")
-    meta.update({
+    first = executor.first or {}
+    result = plain_result(scene, render_program_spec(scene, options), options, acc, out,
+                          seed=seed, spp=spp, start_sample=start_sample, pass_size=k,
+                          wall=time.perf_counter() - wall0,
+                          compile_seconds=first.get("compile_seconds", 0.0),
+                          bvh_seconds=first.get("bvh_seconds", 0.0),
+                          device=first.get("device", ""),
+                          device_version=first.get("device_version", ""))
+    result.metadata.update({
         "cluster": client.scheduler_info().get("address", ""),
         "cluster_workers": n_workers,
-        "cluster_processes_used": len(workers_seen),
-        "passes": merged,
-        "passes_resubmitted": resubmitted,
+        "cluster_processes_used": len(executor.workers_seen),
+        "passes": executor.merged,
+        "passes_resubmitted": executor.resubmitted,
     })
-    result = RenderResult(acc.mean().reshape(h, w, 3), acc.variance_of_mean().reshape(h, w, 3),
-                          acc.count.reshape(h, w), meta)
-    result.accumulator = acc  # for resuming a partial render, as render()'s result
     return result
 
 

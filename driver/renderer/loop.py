@@ -18,7 +18,7 @@ from manylights import __version__
 from manylights.errors import ManylightsError
 from manylights.renderer.accumulate import Accumulator
 from manylights.renderer.options import RenderOptions
-from manylights.renderer.passes import Renderer
+from manylights.renderer.passes import Renderer, default_pass_size
 from manylights.renderer.passloop import (LoopResult, Pass, Sink, check_spp, run_passes,
                                           sample_passes, start_accumulator)
 from manylights.renderer.progress import Progress
@@ -57,7 +57,7 @@ def render(scene: Scene, options: RenderOptions | str = "uniform", spp: int | No
     wall0 = time.perf_counter()
     spp = check_spp(scene.sensor.spp if spp is None else spp)
     r = renderer or Renderer(scene, options, device)
-    k = pass_size or r.default_pass_size()
+    k = pass_size or default_pass_size(scene, r.options)
     acc = start_accumulator(r.num_pixels, spp, accumulator, start_sample)
     if device_sums is None:
         device_sums = r.sums_kernel is not None
