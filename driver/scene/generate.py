@@ -17,6 +17,9 @@ Two layouts of the lights (`layout`):
   to 25,600 lights); beyond, give `total_light_area`, which is what this layout is meant for.
 Both layouts draw the same random numbers in the same order, so for one seed the lights have
 the same x, z, powers, tints and enclosures; only their heights and tilts differ.
+
+A third layout, "rooms" (manylights.scene.rooms), is a floor of rooms joined by doorways, where
+most lights near a point are behind a wall; `manylights generate --layout rooms` writes it.
 """
 
 from __future__ import annotations
@@ -182,33 +185,77 @@ def many_lights_xml(spec: ManyLightsSpec) -> str:
 
 
 def add_command(subparsers) -> None:
+    from manylights.scene.rooms import RoomsSpec
+    rooms = RoomsSpec()
     g = subparsers.add_parser("generate", help="write a procedural many-light scene (Mitsuba XML)")
-    g.add_argument("-n", "--lights", type=int, default=1000, help="number of lights (1..10^6)")
-    g.add_argument("--decades", type=float, default=4.0, help="spread of light powers")
-    g.add_argument("--light-size", type=float, default=0.05, help="side of each square light")
+    g.add_argument("-n", "--lights", type=int, default=None,
+                   help="number of lights (1..10^6; default 1000; not with --layout rooms)")
+    g.add_argument("--decades", type=float, default=None,
+                   help="spread of light powers (default 4; not with --layout rooms)")
+    g.add_argument("--light-size", type=float, default=None,
+                   help="side of each square light (default 0.05; rooms: min(0.15, 0.4 "
+                        "room / grid))")
     g.add_argument("--total-light-area", type=float, default=None,
                    help="the lights' total area, the side then sqrt(area / N) instead of "
                         "--light-size (the same area at every N)")
-    g.add_argument("--layout", choices=LAYOUTS, default="volume",
+    g.add_argument("--layout", choices=LAYOUTS + ("rooms",), default="volume",
                    help="volume: lights scattered above the floor, the camera above them; "
-                        "ceiling: a thin layer under a ceiling, the camera below it")
-    g.add_argument("--occluded", type=float, default=0.0,
-                   help="share of lights enclosed in a box (0..1)")
+                        "ceiling: a thin layer under a ceiling, the camera below it; "
+                        "rooms: a floor of rooms joined by doorways, lights under every "
+                        "room's ceiling, the camera looking through a doorway")
+    g.add_argument("--occluded", type=float, default=None,
+                   help="share of lights enclosed in a box (0..1; not with --layout rooms)")
+    g.add_argument("--rooms", type=int, default=None,
+                   help=f"rooms layout: R x R rooms (default {rooms.rooms})")
+    g.add_argument("--room-grid", type=int, default=None,
+                   help=f"rooms layout: g x g lights in every room (default {rooms.grid})")
+    g.add_argument("--door-width", type=float, default=None,
+                   help=f"rooms layout: doorway width (default {rooms.door_width:g}; the room "
+                        f"is {rooms.room_size:g} wide)")
+    g.add_argument("--door-height", type=float, default=None,
+                   help=f"rooms layout: doorway height (default {rooms.door_height:g}; the "
+                        f"room is {rooms.room_height:g} high)")
     g.add_argument("--seed", type=int, default=0)
-    g.add_argument("--width", type=int, default=128)
-    g.add_argument("--height", type=int, default=96)
+    g.add_argument("--width", type=int, default=None, help="default 128; rooms 256")
+    g.add_argument("--height", type=int, default=None, help="default 96; rooms 192")
     g.add_argument("--spp", type=int, default=16)
     g.add_argument("-o", "--output", required=True, help="scene file to write")
     g.set_defaults(func=cmd_generate)
 
 
+_ROOMS_ONLY = ("rooms", "room_grid", "door_width", "door_height")
+_SCATTER_ONLY = ("lights", "decades", "total_light_area", "occluded")
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def generated_xml(args) -> str:
+    """The scene the generate command's arguments describe; a flag that does not apply to
+    the chosen layout is refused rather than ignored."""
+    rooms = args.layout == "rooms"
+    for name in _SCATTER_ONLY if rooms else _ROOMS_ONLY:
+        if getattr(args, name) is not None:
+            raise ManylightsError(f"{_flag(name)} does not apply to --layout {args.layout}")
+    if rooms:
+        from manylights.scene.rooms import RoomsSpec, rooms_xml
+        given = {k: getattr(args, a) for k, a in (
+            ("rooms", "rooms"), ("grid", "room_grid"), ("door_width", "door_width"),
+            ("door_height", "door_height"), ("light_size", "light_size"), ("width", "width"),
+            ("height", "height")) if getattr(args, a) is not None}
+        return rooms_xml(RoomsSpec(seed=args.seed, spp=args.spp, **given))
+    given = {k: getattr(args, k) for k in ("lights", "decades", "light_size", "occluded",
+                                           "width", "height")
+             if getattr(args, k) is not None}
+    return many_lights_xml(ManyLightsSpec(seed=args.seed, spp=args.spp,
+                                          total_light_area=args.total_light_area,
+                                          layout=args.layout, **given))
+
+
 def cmd_generate(args) -> int:
     from manylights.renderer.output import atomic_path
-    spec = ManyLightsSpec(lights=args.lights, decades=args.decades, light_size=args.light_size,
-                          occluded=args.occluded, seed=args.seed, width=args.width,
-                          height=args.height, spp=args.spp,
-                          total_light_area=args.total_light_area, layout=args.layout)
-    text = many_lights_xml(spec)
+    text = generated_xml(args)
     with atomic_path(args.output) as tmp:
         with open(tmp, "w", encoding="utf-8") as f:
             f.write(text)

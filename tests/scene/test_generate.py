@@ -146,3 +146,40 @@ def test_generate_command_writes_the_layout(tmp_path):
     assert cli_main(["generate", "-n", "30", "--layout", "ceiling", "--total-light-area", "1",
                      "--width", "8", "--height", "6", "-o", str(out)]) == 0
     assert out.read_text() == many_lights_xml(_ceiling(30, total_light_area=1.0))
+
+
+# The rooms layout (manylights.scene.rooms, tested in test_rooms.py) through the command.
+
+def test_generate_command_writes_the_rooms_layout(tmp_path):
+    from manylights.scene.rooms import RoomsSpec, rooms_xml
+    out = tmp_path / "floor.xml"
+    assert cli_main(["generate", "--layout", "rooms", "--rooms", "3", "--room-grid", "2",
+                     "--door-width", "1.2", "--door-height", "2.0", "--seed", "5",
+                     "-o", str(out)]) == 0
+    spec = RoomsSpec(rooms=3, grid=2, door_width=1.2, door_height=2.0, seed=5)
+    assert out.read_text() == rooms_xml(spec)
+    scene = parse_scene_string(out.read_text(), path=str(out))
+    assert len(scene.lights) == 36 and scene.sensor.width == 256
+
+
+def test_generate_defaults_are_those_of_before():
+    """The flags' defaults moved into the specs; the volume scene must not have changed."""
+    from manylights.cli import build_parser
+    args = build_parser().parse_args(["generate", "-o", "x.xml"])
+    from manylights.scene.generate import generated_xml
+    assert generated_xml(args) == many_lights_xml(ManyLightsSpec())
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--layout", "rooms", "-n", "100"], "--lights does not apply to --layout rooms"),
+    (["--layout", "rooms", "--occluded", "0.1"], "--occluded does not apply"),
+    (["--layout", "rooms", "--decades", "2"], "--decades does not apply"),
+    (["--rooms", "4"], "--rooms does not apply to --layout volume"),
+    (["--layout", "ceiling", "--door-width", "1"], "--door-width does not apply"),
+    (["--layout", "rooms", "--rooms", "1"], "rooms must be in 2..100"),
+])
+def test_flags_of_another_layout_are_refused(tmp_path, capsys, argv, message):
+    out = tmp_path / "x.xml"
+    assert cli_main(["generate", *argv, "-o", str(out)]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()
