@@ -134,7 +134,8 @@ def test_centroids_on_one_plane():
     tri = tri.astype(np.float32)
     bvh = build_bvh(tri)
     check_structure(bvh, tri)
-    check_traversal(bvh, tri, *random_rays(rng, tri, 200))
+    # Measured 0.71 of the rays hit: the comparison with brute force is not vacuous.
+    assert check_traversal(bvh, tri, *random_rays(rng, tri, 200)) > 0.5
 
 
 def test_one_triangle():
@@ -199,7 +200,8 @@ def test_leaf_size_parameter(max_leaf_size):
     tri = clustered_soup(rng, 800)
     bvh = build_bvh(tri, max_leaf_size=max_leaf_size, bins=8)
     check_structure(bvh, tri, max_leaf=max(MAX_LEAF_CAP, max_leaf_size))
-    check_traversal(bvh, tri, *random_rays(rng, tri, 50))
+    # Measured: half the rays hit (clusters leave much of the box empty).
+    assert check_traversal(bvh, tri, *random_rays(rng, tri, 50)) >= 0.4
 
 
 def test_float64_input_same_tree_as_float32():

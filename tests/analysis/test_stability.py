@@ -118,17 +118,45 @@ def test_tiny_lights_contribution_unbiased():
 # seed 1: a shadow ray leaked through a closed box (about 1 in 10^6 rays; `all` sends 100 per
 # sample, the selecting estimators 1; the full study's 48x36 film shows it with uniform too,
 # 2.3e-5). Fixed by watertight ray-triangle intersection (cl/accel/geometry.cl).
+def _unoccluded_twin(occluded_scene):
+    """The all-occluded case without its boxes: the same lights, floor and camera (the
+    generator draws the enclosure choice whatever the share), as a positive control: a
+    renderer that gave black everywhere would pass the exactly-zero tests."""
+    from manylights.scene.generate import ManyLightsSpec, many_lights_xml
+    from manylights.scene.mitsuba_xml import parse_scene_string
+    text = many_lights_xml(ManyLightsSpec(lights=100, occluded=0.0, width=W, height=H, spp=4,
+                                          seed=17))
+    s = parse_scene_string(text, "<unoccluded twin>")
+    s.hide_emitters = True
+    a, b = occluded_scene.lights, s.lights
+    assert all(np.array_equal(getattr(a, f), getattr(b, f)) for f in ("p", "e1", "e2", "emission"))
+    assert s.num_triangles < occluded_scene.num_triangles
+    return s
+
+
+def _assert_lit(r, name):
+    """The floor gets light: measured, every pixel that sees it (0.77 of the frame with
+    `all`, 0.76 with `uniform` at 8 spp; the top rows look past the floor's edge)."""
+    assert r.metadata["nonfinite_samples"] == 0
+    lit = (r.mean.sum(axis=2) > 0).mean()
+    assert lit > 0.7, (name, lit)
+
+
 def test_all_occluded_image_is_exactly_zero_with_all():
     scene = st.case_all_occluded(W, H, 4, True)
     r = render(scene, "all", spp=16, seed=1)
     assert r.metadata["nonfinite_samples"] == 0
     assert np.all(r.mean == 0)
+    _assert_lit(render(_unoccluded_twin(scene), "all", spp=16, seed=1), "all")
 
 
 def test_all_occluded_image_is_exactly_zero_with_selecting_estimators():
     scene = st.case_all_occluded(W, H, 4, True)
-    ds = DeviceScene(scene)
+    twin = _unoccluded_twin(scene)
+    ds, ds_twin = DeviceScene(scene), DeviceScene(twin)
     for name in ("uniform", "power", "tree"):
         r = render(scene, spp=8, seed=1, renderer=Renderer(scene, name, device_scene=ds))
         assert r.metadata["nonfinite_samples"] == 0
         assert np.all(r.mean == 0), name
+        _assert_lit(render(twin, spp=8, seed=1, renderer=Renderer(twin, name, device_scene=ds_twin)),
+                    name)
