@@ -4,16 +4,15 @@ Only vertex positions and faces are read; normals, texture coordinates, material
 other property are skipped. Polygons are fan-triangulated, (v0, v[k], v[k+1]), as Mitsuba
 does, and the winding of the file is kept. Malformed content raises SceneError located in
 the mesh file; a file that cannot be read raises OSError, which the scene parser reports at
-the line of the shape that names it.
+the line of the shape that names it. PLY headers and binary bodies are read by plyfile.
 """
 
 from __future__ import annotations
 
 import os
-import re
-import struct
 
 import numpy as np
+import plyfile
 
 from manylights.errors import SceneError
 from manylights.renderer.memory import (OBJ_BYTES_PER_FILE_BYTE, PLY_ASCII_BYTES_PER_VALUE, PLY_BYTES_PER_FACE,
@@ -87,229 +86,210 @@ def load_obj(path) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------------------- PLY
+#
+# plyfile parses the header of every PLY variant and reads binary bodies: memory-mapped in one
+# piece where every face is a triangle or every face a quad, row by row otherwise. ASCII bodies are read here: plyfile reads them one row at a time in Python, about
+# ten times slower than one float64 parse of all the tokens (a 20 000-triangle heightfield:
+# 1.7 s against 0.15 s).
 
-_PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
-              "short": "i2", "int16": "i2", "ushort": "u2", "uint16": "u2",
-              "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
-              "float": "f4", "float32": "f4", "double": "f8", "float64": "f8"}
-_STRUCT_CODES = {"i1": "b", "u1": "B", "i2": "h", "u2": "H", "i4": "i", "u4": "I",
-                 "f4": "f", "f8": "d"}
-_PLY_FORMATS = {"ascii": None, "binary_little_endian": "<", "binary_big_endian": ">"}
-_END_HEADER = re.compile(rb"^end_header[ \t\r]*(?:\n|$)", re.MULTILINE)
-
-
-class _Property:
-    def __init__(self, name: str, item: str, count: str | None):
-        self.name = name
-        self.item = item     # numpy type code of the value (of each list item)
-        self.count = count   # numpy type code of a list's length; None for a scalar
+_FACE_LISTS = ("vertex_indices", "vertex_index")
+_MESH_ELEMENTS = ("vertex", "face")
 
 
-class _Element:
-    def __init__(self, name: str, count: int, line: int):
-        self.name = name
-        self.count = count
-        self.line = line
-        self.props: list[_Property] = []
+def _ply_error(e: Exception, lines: dict, path: str) -> SceneError:
+    """A plyfile error as a one-line SceneError, at the line of the element it names."""
+    if isinstance(e, plyfile.PlyHeaderParseError):
+        return SceneError(f"bad PLY header: {e.message}", path, e.line)
+    if isinstance(e, plyfile.PlyElementParseError) and e.element is not None:
+        where = f"element '{e.element.name}'" + (f" row {e.row}" if e.row is not None else "")
+        return SceneError(f"PLY {where}: {e.message}", path, lines.get(e.element.name))
+    return SceneError(f"bad PLY file: {' '.join(str(e).split())}", path)
 
 
-def _ply_header(data: bytes, path: str) -> tuple[str, list[_Element], int]:
-    """(format, elements, offset of the body)."""
-    end = _END_HEADER.search(data)
-    if not data.startswith(b"ply") or end is None:
-        raise SceneError("not a PLY file (no 'ply' ... 'end_header' header)", path)
-    lines = data[:end.start()].decode("ascii", errors="replace").splitlines()
-    if lines[0].strip() != "ply":
-        raise SceneError("not a PLY file (first line is not 'ply')", path, 1)
-    fmt = None
-    elements: list[_Element] = []
-    for lineno, line in enumerate(lines[1:], 2):
+def _ply_header(f, path: str):
+    """(plyfile's PlyData of the header alone, {element name: its header line}); f is left
+    at the start of the body."""
+    # PlyData.read allocates each element's rows before reading them, so the counts must be
+    # checked on the header alone: plyfile has no public call for that, hence its private
+    # header parser (setup.cfg keeps plyfile below 2; the PLY tests cover it).
+    try:
+        header = plyfile.PlyData._parse_header(f)
+    except plyfile.PlyParseError as e:
+        raise _ply_error(e, {}, path) from None
+    except UnicodeDecodeError:
+        raise SceneError("not a PLY file, or a bad PLY header: bytes that are not ASCII before "
+                         "its end_header line (of the first line's line ending)", path) from None
+    except ValueError as e:   # (two elements or properties of one name)
+        raise _ply_error(e, {}, path) from None
+    end = f.tell()
+    f.seek(0)
+    text = f.read(end).decode("ascii").splitlines()
+    lines = {}
+    for lineno, line in enumerate(text, 1):
         w = line.split()
-        if not w or w[0] in ("comment", "obj_info"):
-            continue
-        if w[0] == "format" and len(w) == 3 and w[1] in _PLY_FORMATS:
-            fmt = w[1]
-        elif w[0] == "element" and len(w) == 3 and w[2].isascii() and w[2].isdigit():
-            elements.append(_Element(w[1], int(w[2]), lineno))
-        elif w[0] == "property" and elements and len(w) == 3 and w[1] in _PLY_TYPES:
-            elements[-1].props.append(_Property(w[2], _PLY_TYPES[w[1]], None))
-        elif (w[0] == "property" and elements and len(w) == 5 and w[1] == "list"
-              and w[2] in _PLY_TYPES and w[3] in _PLY_TYPES):
-            if _PLY_TYPES[w[2]][0] == "f":
-                raise SceneError("PLY list length must have an integer type", path, lineno)
-            elements[-1].props.append(_Property(w[4], _PLY_TYPES[w[3]], _PLY_TYPES[w[2]]))
-        else:
-            raise SceneError(f"unsupported PLY header line {line.strip()[:80]!r}", path, lineno)
-    if fmt is None:
-        raise SceneError("PLY header has no (supported) format line", path)
-    return fmt, elements, end.end()
+        if len(w) >= 2 and w[0] == "element":
+            lines.setdefault(w[1], lineno)
+    for el in header.elements:
+        line = lines.get(el.name)
+        if el.count < 0:
+            raise SceneError(f"PLY element '{el.name}' has a negative count", path, line)
+        for p in el.properties:
+            if isinstance(p, plyfile.PlyListProperty) and np.dtype(p.len_dtype).kind == "f":
+                raise SceneError("PLY list length must have an integer type", path, line)
+    return header, lines
 
 
-# A list property is returned as CSR: (length of each row's list, all items concatenated);
-# a scalar property as a (count,) array.
+def _check_ply_counts(header, lines: dict, size: int, path: str):
+    """Refuse a header whose vertex and face counts need more host memory than this
+    machine has, before any of the body is read."""
+    n_vert = sum(el.count for el in header.elements if el.name == "vertex")
+    n_face = sum(el.count for el in header.elements if el.name == "face")
+    need = size + PLY_BYTES_PER_VERTEX * n_vert + PLY_BYTES_PER_FACE * n_face
+    if header.text:
+        need += PLY_ASCII_BYTES_PER_VALUE * (3 * n_vert + 4 * n_face)
+    el = max(header.elements, key=lambda e: e.count, default=None)
+    check_load_fits(need, path, f"PLY header declares {n_vert} vertices and {n_face} faces",
+                    lines.get(el.name) if el is not None else None)
 
-def _empty_columns(el: _Element) -> dict:
-    """The columns of an element with no rows (or no properties, hence no bytes)."""
-    return {p.name: np.zeros(0) if p.count is None else (np.zeros(0, np.int64), np.zeros(0))
-            for p in el.props}
+
+def _binary_columns(f, header, lines: dict, path: str) -> dict:
+    """{element name: {property: column}} of a binary body, a list property as an (N, k)
+    array where its lists all have length k, else as a sequence of arrays."""
+    face = next((el for el in header.elements if el.name == "face"), None)
+    # Faces of one length (tried: triangles, then quads) can be memory-mapped; plyfile
+    # checks every row's length against it and says so when one differs (or the body is
+    # too short for that length). The last try reads row by row, faces of mixed lengths
+    # (about 2.5 times slower than the reader this replaced) or the file's own error.
+    tries = [{}]
+    if face is not None:
+        lists = [p.name for p in face.properties if isinstance(p, plyfile.PlyListProperty)]
+        tries[:0] = [{"face": {name: k for name in lists}} for k in (3, 4)]
+    for known in tries:
+        f.seek(0)
+        try:
+            data = plyfile.PlyData.read(f, mmap="c", known_list_len=known)
+        except plyfile.PlyElementParseError as e:
+            if known and e.element is not None and e.element.name == "face":
+                continue   # (a list of another length, or a body too short for this one)
+            raise _ply_error(e, lines, path) from None
+        except (plyfile.PlyParseError, ValueError, MemoryError) as e:
+            raise _ply_error(e, lines, path) from None
+        return {el.name: {p.name: el.data[p.name] for p in el.properties}
+                for el in data.elements if el.name in _MESH_ELEMENTS}
+    raise AssertionError("unreachable: the last try knows no list lengths")
 
 
-def _list_length(x: float, el: _Element, path: str) -> int:
+def _list_length(x: float, name: str, path: str, line) -> int:
     """A list length read from an ascii body (parsed as float64)."""
     if not (x >= 0 and x % 1 == 0):
-        raise SceneError(f"bad list length {x!r} in element '{el.name}'", path, el.line)
+        raise SceneError(f"bad list length {x!r} in element '{name}'", path, line)
     return int(x)
 
 
-def _binary_element(buf: bytes, pos: int, el: _Element, endian: str, path: str):
-    """Read one element from a binary body: ({name: column}, position after it)."""
-    def truncated():
-        return SceneError(f"PLY body ends inside element '{el.name}'", path, el.line)
-
-    if el.count == 0 or not el.props:
-        return _empty_columns(el), pos
-    # Fast path: if every list has the length it has in the first row, the rows have a
-    # fixed layout and the element is one np.frombuffer. Checking every row's lengths
-    # against the first row's proves the layout (row k starts where the layout says if
-    # rows 0..k-1 had those lengths), so no other check is needed.
-    lengths, q = [], pos
-    for p in el.props:
-        if p.count is not None:
-            size = np.dtype(p.count).itemsize
-            if q + size > len(buf):
-                raise truncated()
-            n = int(np.frombuffer(buf, endian + p.count, 1, q)[0])
-            lengths.append(n)
-            q += size + max(n, 0) * np.dtype(p.item).itemsize
-        else:
-            q += np.dtype(p.item).itemsize
-    if q > len(buf):
-        raise truncated()   # (also keeps an absurd first length out of the dtype below)
-    if all(n >= 0 for n in lengths):
-        fields, li = [], iter(lengths)
-        for j, p in enumerate(el.props):
-            if p.count is None:
-                fields.append((f"f{j}", endian + p.item))
-            else:
-                fields += [(f"c{j}", endian + p.count), (f"f{j}", endian + p.item, (next(li),))]
-        dt = np.dtype(fields)
-        if pos + el.count * dt.itemsize <= len(buf):
-            rows = np.frombuffer(buf, dt, el.count, pos)
-            li = iter(lengths)
-            if all((rows[f"c{j}"] == next(li)).all() for j, p in enumerate(el.props)
-                   if p.count is not None):
-                cols = {}
-                for j, p in enumerate(el.props):
-                    f = rows[f"f{j}"]
-                    cols[p.name] = f if p.count is None else (rows[f"c{j}"], f.reshape(-1))
-                return cols, pos + el.count * dt.itemsize
-
-    # Rows of varying length: walk them one by one.
-    scalars = {p.name: [] for p in el.props if p.count is None}
-    lists = {p.name: ([], []) for p in el.props if p.count is not None}
-    q = pos
-
-    def read(code: str, n: int = 1) -> tuple:
-        nonlocal q
-        fmt = f"{endian}{n}{_STRUCT_CODES[code]}"
-        size = struct.calcsize(fmt)
-        if q + size > len(buf):
-            raise truncated()
-        q += size
-        return struct.unpack_from(fmt, buf, q - size)
-
-    for _ in range(el.count):
-        for p in el.props:
-            if p.count is None:
-                scalars[p.name].append(read(p.item)[0])
-                continue
-            n = read(p.count)[0]
-            if n < 0:
-                raise SceneError(f"negative list length in element '{el.name}'", path, el.line)
-            lists[p.name][0].append(n)
-            lists[p.name][1].extend(read(p.item, n))
-    cols = {name: np.array(v) for name, v in scalars.items()}
-    cols.update({name: (np.array(c, np.int64), np.array(v)) for name, (c, v) in lists.items()})
-    return cols, q
-
-
-def _ascii_element(values: np.ndarray, pos: int, el: _Element, path: str):
+def _ascii_element(values: np.ndarray, pos: int, el, path: str, line):
     """Read one element from an ascii body parsed into one float64 array of its tokens
     (exact for every PLY integer type): ({name: column}, position after it)."""
     def truncated():
-        return SceneError(f"PLY body ends inside element '{el.name}'", path, el.line)
+        return SceneError(f"PLY body ends inside element '{el.name}'", path, line)
 
-    if el.count == 0 or not el.props:
-        return _empty_columns(el), pos
-    # Same fixed-layout fast path as the binary reader, one token per value.
+    props = [(p.name, isinstance(p, plyfile.PlyListProperty)) for p in el.properties]
+    if el.count == 0 or not props:
+        return {name: np.zeros((0, 0) if is_list else 0) for name, is_list in props}, pos
+    # Fast path: if every list has the length it has in the first row, the rows have a
+    # fixed layout and the element is one reshape. Checking every row's lengths against
+    # the first row's proves the layout (row k starts where the layout says if rows
+    # 0..k-1 had those lengths), so no other check is needed.
     lengths, q = [], pos
-    for p in el.props:
+    for _, is_list in props:
         if q >= len(values):
             raise truncated()
-        if p.count is None:
-            q += 1
-        else:
-            n = _list_length(values[q], el, path)
+        if is_list:
+            n = _list_length(values[q], el.name, path, line)
             lengths.append(n)
             q += 1 + n
+        else:
+            q += 1
     stride = q - pos
     if pos + el.count * stride <= len(values):
         rows = values[pos:pos + el.count * stride].reshape(el.count, stride)
         offsets, li, col, ok = [], iter(lengths), 0, True
-        for p in el.props:
-            if p.count is None:
-                offsets.append((col, 1))
-                col += 1
-            else:
+        for _, is_list in props:
+            if is_list:
                 n = next(li)
                 ok = ok and bool((rows[:, col] == n).all())
                 offsets.append((col + 1, n))
                 col += 1 + n
+            else:
+                offsets.append((col, 1))
+                col += 1
         if ok:
-            cols = {}
-            for p, (c, n) in zip(el.props, offsets):
-                block = rows[:, c:c + n]
-                cols[p.name] = (block[:, 0] if p.count is None else
-                                (np.full(el.count, n, np.int64), block.reshape(-1)))
+            cols = {name: rows[:, c] if not is_list else rows[:, c:c + n]
+                    for (name, is_list), (c, n) in zip(props, offsets)}
             return cols, pos + el.count * stride
 
-    scalars = {p.name: [] for p in el.props if p.count is None}
-    lists = {p.name: ([], []) for p in el.props if p.count is not None}
+    # Rows of varying length: walk them one by one.
+    cols = {name: [] for name, _ in props}
     q = pos
     for _ in range(el.count):
-        for p in el.props:
+        for name, is_list in props:
             if q >= len(values):
                 raise truncated()
-            if p.count is None:
-                scalars[p.name].append(values[q])
+            if not is_list:
+                cols[name].append(values[q])
                 q += 1
                 continue
-            n = _list_length(values[q], el, path)
+            n = _list_length(values[q], el.name, path, line)
             if q + 1 + n > len(values):
                 raise truncated()
-            lists[p.name][0].append(n)
-            lists[p.name][1].append(values[q + 1:q + 1 + n])
+            cols[name].append(values[q + 1:q + 1 + n])
             q += 1 + n
-    cols = {name: np.array(v) for name, v in scalars.items()}
-    cols.update({name: (np.array(c, np.int64), np.concatenate(v) if v else np.zeros(0))
-                 for name, (c, v) in lists.items()})
-    return cols, q
+    return {name: c if is_list else np.array(c) for (name, is_list), c in
+            zip(props, cols.values())}, q
 
 
-_PLY_HEADER_CHUNK = 1 << 16
+def _ascii_columns(f, header, lines: dict, path: str) -> dict:
+    """{element name: {property: column}} of an ascii body, as _binary_columns gives them."""
+    try:
+        values = np.array(f.read().split(), dtype=np.float64)
+    except ValueError:
+        raise SceneError("non-numeric value in the PLY body", path) from None
+    out, pos = {}, 0
+    for el in header.elements:
+        cols, pos = _ascii_element(values, pos, el, path, lines.get(el.name))
+        out.setdefault(el.name, cols)
+    return {name: cols for name, cols in out.items() if name in _MESH_ELEMENTS}
 
 
-def _check_ply_counts(elements: list[_Element], ascii_body: bool, size: int, path: str):
-    """Refuse a header whose vertex and face counts need more host memory than this
-    machine has, before any of the body is read."""
-    n_vert = sum(el.count for el in elements if el.name == "vertex")
-    n_face = sum(el.count for el in elements if el.name == "face")
-    need = size + PLY_BYTES_PER_VERTEX * n_vert + PLY_BYTES_PER_FACE * n_face
-    if ascii_body:
-        need += PLY_ASCII_BYTES_PER_VALUE * (3 * n_vert + 4 * n_face)
-    el = max(elements, key=lambda e: e.count, default=None)
-    check_load_fits(need, path, f"PLY header declares {n_vert} vertices and {n_face} faces",
-                    el.line if el is not None else None)
+def _polygons(column) -> tuple[np.ndarray, np.ndarray]:
+    """A list property's column as CSR: (length of each row's list, all items)."""
+    if isinstance(column, np.ndarray) and column.dtype != object:
+        return np.full(len(column), column.shape[1], np.int64), column.reshape(-1)
+    counts = np.fromiter((len(r) for r in column), np.int64, len(column))
+    return counts, np.concatenate(list(column)) if len(column) else np.zeros(0, np.int64)
+
+
+def _mesh_properties(header, lines: dict, path: str) -> str | None:
+    """Check that the header declares what a mesh needs; the name of the faces' index list
+    (None where there is no face element)."""
+    elements = {}
+    for el in header.elements:
+        elements.setdefault(el.name, el)
+    if "vertex" not in elements:
+        raise SceneError("PLY file has no 'vertex' element", path)
+    kinds = {p.name: isinstance(p, plyfile.PlyListProperty)
+             for p in elements["vertex"].properties}
+    if any(kinds.get(k, True) for k in "xyz"):
+        raise SceneError("PLY 'vertex' element needs scalar properties x, y and z",
+                         path, lines.get("vertex"))
+    if "face" not in elements:
+        return None
+    lists = [p.name for p in elements["face"].properties
+             if isinstance(p, plyfile.PlyListProperty)]
+    name = next((k for k in _FACE_LISTS if k in lists), None)
+    if name is None:
+        raise SceneError("PLY 'face' element needs a list property vertex_indices",
+                         path, lines.get("face"))
+    return name
 
 
 def load_ply(path) -> np.ndarray:
@@ -319,50 +299,27 @@ def load_ply(path) -> np.ndarray:
     read past and ignored."""
     path = os.fspath(path)
     with open(path, "rb") as f:
-        # Read the header first and check the counts it declares before the body.
-        data = f.read(_PLY_HEADER_CHUNK)
-        end = _END_HEADER.search(data)
-        if end is None or end.end() >= len(data):   # (the chunk may cut 'end_header\r\n')
-            data += f.read()
-        fmt, elements, pos = _ply_header(data, path)
-        endian = _PLY_FORMATS[fmt]
-        _check_ply_counts(elements, endian is None, os.fstat(f.fileno()).st_size, path)
-        data += f.read()
-    if endian is None:
-        try:
-            body = np.array(data[pos:].split(), dtype=np.float64)
-        except ValueError:
-            raise SceneError("non-numeric value in the PLY body", path) from None
-        pos = 0
-    cols_of = {}
-    for el in elements:
-        if endian is None:
-            cols, pos = _ascii_element(body, pos, el, path)
+        # Read the header first: what it declares is checked before the body is read.
+        header, lines = _ply_header(f, path)
+        face_list = _mesh_properties(header, lines, path)
+        _check_ply_counts(header, lines, os.fstat(f.fileno()).st_size, path)
+        if header.text:
+            cols_of = _ascii_columns(f, header, lines, path)
         else:
-            cols, pos = _binary_element(data, pos, el, endian, path)
-        cols_of.setdefault(el.name, (el, cols))
+            cols_of = _binary_columns(f, header, lines, path)
 
-    if "vertex" not in cols_of:
-        raise SceneError("PLY file has no 'vertex' element", path)
-    el, cols = cols_of["vertex"]
-    if any(not isinstance(cols.get(k), np.ndarray) for k in "xyz"):
-        raise SceneError("PLY 'vertex' element needs scalar properties x, y and z",
-                         path, el.line)
-    v = np.stack([cols[k] for k in "xyz"], axis=1).astype(np.float64)
-    if "face" not in cols_of:
+    cols = cols_of["vertex"]
+    v = np.stack([np.asarray(cols[k], np.float64) for k in "xyz"], axis=1)
+    if face_list is None:
         return np.zeros((0, 3, 3))
-    el, cols = cols_of["face"]
-    faces = cols.get("vertex_indices", cols.get("vertex_index"))
-    if not isinstance(faces, tuple):
-        raise SceneError("PLY 'face' element needs a list property vertex_indices",
-                         path, el.line)
-    counts, flat = faces
+    line = lines.get("face")
+    counts, flat = _polygons(cols_of["face"][face_list])
     if flat.dtype.kind == "f" and (flat % 1 != 0).any():
-        raise SceneError("PLY face indices must be integers", path, el.line)
+        raise SceneError("PLY face indices must be integers", path, line)
     if (counts < 3).any():
         raise SceneError(f"PLY face with {int(counts.min())} vertices (at least 3 needed)",
-                         path, el.line)
+                         path, line)
     if ((flat < 0) | (flat >= len(v))).any():
         raise SceneError(f"PLY face refers to a vertex that does not exist "
-                         f"({len(v)} vertices)", path, el.line)
+                         f"({len(v)} vertices)", path, line)
     return v[_fan(counts, flat.astype(np.int64))]

@@ -98,7 +98,8 @@ def test_ply_header_counts_refused_before_reading(tmp_path, monkeypatch):
 
     def no_body(*_a, **_k):
         raise AssertionError("the body was read")
-    monkeypatch.setattr(meshes, "_binary_element", no_body)
+    monkeypatch.setattr(meshes.plyfile.PlyData, "read", no_body)
+    monkeypatch.setattr(meshes, "_binary_columns", no_body)
     with pytest.raises(SceneError) as e:
         meshes.load_ply(p)
     assert e.value.path == str(p) and e.value.line == 7
@@ -115,19 +116,30 @@ def test_obj_file_size_bounds_it(tmp_path, monkeypatch):
         meshes.load_obj(p)
 
 
-@pytest.mark.parametrize("cut", [0, 1, 2])
-def test_ply_header_cut_at_the_chunk_boundary(tmp_path, monkeypatch, cut):
-    """A header that ends where the first read does is still read whole."""
-    hdr = (b"ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\n"
-           b"property float y\nproperty float z\nelement face 1\n"
-           b"property list uchar int vertex_indices\nend_header\r\n")
-    body = np.array([0, 0, 0, 1, 0, 0, 0, 1, 0], "<f4").tobytes() + b"\x03" + \
-        np.array([0, 1, 2], "<i4").tobytes()
+PLY_HEADER_LINES = [b"ply", b"format binary_little_endian 1.0", b"element vertex 3",
+                    b"property float x", b"property float y", b"property float z",
+                    b"element face 1", b"property list uchar int vertex_indices", b"end_header"]
+PLY_BODY = np.array([0, 0, 0, 1, 0, 0, 0, 1, 0], "<f4").tobytes() + b"\x03" + \
+    np.array([0, 1, 2], "<i4").tobytes()
+
+
+@pytest.mark.parametrize("newline", [b"\n", b"\r\n", b"\r"])
+def test_ply_header_line_endings(tmp_path, newline):
+    """A header of LF, CRLF or CR lines ends where its end_header line does (a binary body
+    may begin with any byte)."""
     p = tmp_path / "m.ply"
-    p.write_bytes(hdr + body)
-    monkeypatch.setattr(meshes, "_PLY_HEADER_CHUNK", len(hdr) - cut)
+    p.write_bytes(newline.join(PLY_HEADER_LINES) + newline + PLY_BODY)
     tris = meshes.load_ply(p)
     assert np.array_equal(tris, [[[0, 0, 0], [1, 0, 0], [0, 1, 0]]])
+
+
+def test_ply_header_of_mixed_line_endings_is_one_line_error(tmp_path):
+    p = tmp_path / "m.ply"
+    p.write_bytes(b"\n".join(PLY_HEADER_LINES) + b"\r\n" + PLY_BODY)
+    with pytest.raises(SceneError) as e:
+        meshes.load_ply(p)
+    assert e.value.path == str(p) and "PLY header" in str(e.value)
+    assert "\n" not in str(e.value)
 
 
 def test_cli_refuses_a_ply_claiming_1e12_faces(tmp_path):

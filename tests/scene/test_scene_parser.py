@@ -267,6 +267,27 @@ def test_ply_round_trip(tmp_path, fmt, faces, kinds):
     np.testing.assert_array_equal(load_ply(path), v[np.array(fan)])
 
 
+@pytest.mark.parametrize("faces", [[(0, 1, 2), (0, 2, 3), (1, 2, 4)], [(0, 1, 2, 3), (1, 2, 3, 4)]])
+@pytest.mark.parametrize("fmt", ["binary_little_endian", "binary_big_endian"])
+def test_ply_binary_faces_of_one_length_are_read_in_one_piece(tmp_path, monkeypatch, fmt, faces):
+    """Triangle and quad meshes are memory-mapped, never read row by row (the row reader is
+    tens of times slower); the row reader is what reads mixed faces."""
+    import plyfile
+
+    path = tmp_path / "m.ply"
+    write_ply(path, fmt, PLY_VERTS, faces)
+    expected = load_ply(path)
+    rows = []
+    real = plyfile.PlyElement._read_bin
+    monkeypatch.setattr(plyfile.PlyElement, "_read_bin",
+                        lambda self, *a: rows.append(self.name) or real(self, *a))
+    np.testing.assert_array_equal(load_ply(path), expected)
+    assert "face" not in rows and expected.shape[0] == sum(len(f) - 2 for f in faces)
+    write_ply(path, fmt, PLY_VERTS, [(0, 1, 2), (0, 1, 2, 3)])
+    load_ply(path)
+    assert "face" in rows
+
+
 def test_ply_binary_float_vertices_and_other_elements(tmp_path):
     head = ("ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\n"
             "property float y\nproperty float z\nelement edge 1\nproperty int a\n"
