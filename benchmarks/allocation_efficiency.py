@@ -31,7 +31,7 @@ from selective_benefit import SCENES, set_size  # noqa: E402
 
 from manylights.selective.allocation import allocate_levels  # noqa: E402
 from manylights.renderer.options import RenderOptions  # noqa: E402
-from manylights.selective.plan import relative_variance, variance_map  # noqa: E402
+from manylights.selective.maps import relative_variance, variance_map  # noqa: E402
 from manylights.renderer.passes import DeviceScene  # noqa: E402
 from manylights.renderer.loop import render  # noqa: E402
 

@@ -7,9 +7,10 @@ import pytest
 
 from manylights.errors import ManylightsError
 from manylights.renderer.options import RenderOptions
-from manylights.selective.plan import (Disc, MaskMap, Plan, Rect, Region, ShapesMap, VarianceMap,
-                                check_map, foveated_map, load_plan, overlay_borders, read_mask,
-                                rect_map, region_borders, relative_variance, variance_map)
+from manylights.selective.maps import (Disc, MaskMap, Rect, ShapesMap, check_map, foveated_map,
+                                       overlay_borders, read_mask, rect_map, region_borders,
+                                       relative_variance, variance_map)
+from manylights.selective.plan import Plan, Region, VarianceMap, load_plan
 
 ROOT = Path(__file__).resolve().parents[2]
 PLANS = ROOT / "scenes" / "plans"
@@ -66,7 +67,7 @@ def test_foveated_rings_by_eccentricity():
     # Pixels and shapes painted in order: a later rectangle covers the disc.
     s = ShapesMap((Disc((32, 24), (10,), (1,), units="pixels"), Rect(0, 0, 0.25, 1, 2)),
                   background=0)
-    from manylights.selective.plan import shapes_map
+    from manylights.selective.maps import shapes_map
     m2 = shapes_map(s, w, h)
     assert m2[24, 32] == 1 and np.all(m2[:, :16] == 2) and m2[0, 63] == 0
 

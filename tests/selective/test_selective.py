@@ -12,8 +12,8 @@ import pytest
 from manylights.renderer import program as kernels
 from manylights.renderer.options import RenderOptions
 from manylights.renderer.output import read_exr
-from manylights.selective.plan import (Disc, Plan, Rect, Region, ShapesMap, VarianceMap,
-                                relative_variance)
+from manylights.selective.maps import Disc, Rect, ShapesMap, relative_variance
+from manylights.selective.plan import Plan, Region, VarianceMap
 from manylights.renderer.passes import DeviceScene, Renderer
 from manylights.renderer.loop import render
 from manylights.selective.render import relative_error, render_adaptive, render_selective
@@ -147,7 +147,7 @@ def test_variance_plan_reuses_its_pilot_bit_for_bit(scene, ds):
                 defaults={"estimator": "power"})
     res = render_selective(scene, plan, seed=2, device_scene=ds)
     pilot = full(scene, ds, RenderOptions("power"), 4, 2)
-    from manylights.selective.plan import variance_map
+    from manylights.selective.maps import variance_map
     expect = variance_map(relative_variance(pilot.mean, pilot.variance), (0.5, 0.9), 1)
     assert np.array_equal(res.region, expect)
     for rid, spp in ((0, 6), (1, 16), (2, 3)):
@@ -186,7 +186,7 @@ def test_auto_estimators_every_pixel_equals_a_full_render_with_the_chosen_option
     # The map is that of a full render with the pilot's estimator (the trial pixels' samples
     # taken from its trial are the same samples).
     p = full(scene, ds, RenderOptions(pilot["estimator"]), 4, 5)
-    from manylights.selective.plan import variance_map
+    from manylights.selective.maps import variance_map
     assert np.array_equal(res.region,
                           variance_map(relative_variance(p.mean, p.variance), (0.5, 0.9), 1))
     for rec in res.regions:
@@ -320,7 +320,7 @@ def test_cli_regions_writes_region_channel_metadata_and_overlay(tmp_path, scene,
     png = oiio.ImageInput.open(str(tmp_path / "fov.png"))
     px = png.read_image(oiio.UINT8)
     png.close()
-    from manylights.selective.plan import region_borders
+    from manylights.selective.maps import region_borders
     b = region_borders(region)
     assert np.all(px[b] == [255, 255, 0])
 

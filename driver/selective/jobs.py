@@ -1,0 +1,152 @@
+"""A selective render's jobs and their scheduler over the one pass loop.
+
+A job is a region (or a trial's, a pilot's, a later round's or an adaptive level's share of
+the image) rendered with one Renderer: its pixel list is one pass after another of that
+Renderer, so a work-group runs one estimator. Regions with the same RenderOptions share a
+Renderer (one program per distinct options, built once and cached: a new map never
+recompiles), and all Renderers share one DeviceScene. `render_jobs` interleaves the jobs'
+passes, the least advanced job first, so the progress bar moves evenly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from manylights.errors import ManylightsError
+from manylights.renderer.accumulate import Accumulator
+from manylights.renderer.options import RenderOptions
+from manylights.renderer.passes import DeviceScene, Renderer, default_pass_size
+from manylights.renderer.passloop import LoopResult, Pass, Sink, Tally, run_passes
+from manylights.renderer.progress import Progress
+from manylights.scene.model import Scene
+from manylights.selective.records import options_record
+
+
+class Renderers:
+    """One Renderer per distinct RenderOptions, all on one DeviceScene; and the record of
+    each options' program (computed once: it reads every kernel source)."""
+
+    def __init__(self, scene: Scene, device_scene: DeviceScene):
+        self.scene, self.ds = scene, device_scene
+        self.by_options: dict[RenderOptions, Renderer] = {}
+        self._records: dict[RenderOptions, dict] = {}
+
+    def get(self, options: RenderOptions) -> Renderer:
+        r = self.by_options.get(options)
+        if r is None:
+            r = self.by_options[options] = self.ds.renderer(options)
+        return r
+
+    def record(self, options: RenderOptions) -> dict:
+        if options not in self._records:
+            r = self.by_options.get(options)
+            self._records[options] = options_record(self.scene, options,
+                                                    r.spec if r is not None else None)
+        return dict(self._records[options])
+
+
+@dataclass
+class Job:
+    """Samples start .. spp - 1 of `pixels` with `renderer` and `seed`, `pass_size` per pass.
+    `start`: samples the pixels had when the job was made (kept from the pilot or an earlier
+    level). `slots`: where the pixels' samples go in the accumulator (None: at the pixel
+    indices). `ranges`: per pixel (first sample, end), for pixels whose counts differ in
+    one job; start and spp then count from each pixel's first sample (Renderer.run_pass)."""
+    rid: int
+    renderer: Renderer
+    pixels: np.ndarray
+    spp: int
+    seed: int
+    pass_size: int
+    start: int = 0
+    slots: np.ndarray | None = None
+    ranges: np.ndarray | None = None
+    tally: Tally = field(default_factory=Tally)   # its merged passes
+    scheduled: int = field(init=False)            # where its next pass starts
+
+    def __post_init__(self):
+        self.scheduled = self.start
+
+    @property
+    def done(self) -> int:
+        """Where the job's merged samples end (start before any pass)."""
+        return self.tally.end if self.tally.passes else self.start
+
+    def rendered(self) -> int:
+        """Samples rendered by the job so far (kept ones not counted)."""
+        return self.tally.samples
+
+
+def job_pass_size(renderer: Renderer, pixels: np.ndarray, pass_size: int | None) -> int:
+    """`pass_size`, or the default for a pass over these pixels."""
+    return pass_size or default_pass_size(renderer.scene, renderer.options, len(pixels))
+
+
+def as_options(options: RenderOptions | str | None) -> RenderOptions:
+    if isinstance(options, str):
+        options = RenderOptions(estimator=options)
+    return (options or RenderOptions()).validate()
+
+
+def device_scene_for(scene: Scene, device, device_scene) -> DeviceScene:
+    if device_scene is None:
+        return DeviceScene(scene, device)
+    if device_scene.scene is not scene:
+        raise ManylightsError("device_scene holds another scene")
+    return device_scene
+
+
+_FIELDS = ("sum", "sum_sq", "count")
+
+
+def _schedule(jobs: list[Job], sinks: list[Sink]):
+    """The jobs' passes, each time one of the least advanced job (by share of its samples,
+    then region id)."""
+    while True:
+        live = [k for k, j in enumerate(jobs) if j.scheduled < j.spp]
+        if not live:
+            return
+        k = min(live, key=lambda k: (jobs[k].scheduled / jobs[k].spp, jobs[k].rid))
+        j = jobs[k]
+        count = min(j.pass_size, j.spp - j.scheduled)
+        p = Pass(j.renderer, j.seed, j.scheduled, count, sinks[k], j.pixels, j.ranges,
+                 tally=j.tally)
+        j.scheduled += count
+        yield p
+
+
+def render_jobs(jobs: list[Job], acc: Accumulator, *, bar: Progress | None = None,
+                bar_at: int = 0, bar_step=None, should_stop=None) -> LoopResult:
+    """Interleave the jobs' passes through the pass loop, into `acc`.
+
+    Where the device keeps the sums (every job's renderer has render_pass_sums and the jobs'
+    pixels are the accumulator's own indices), one copy of `acc` on the device serves all
+    the jobs, indexed by pixel: uploaded once and read back once, whatever the number of
+    jobs. Otherwise each job accumulates in accumulators of its own, in the order of its
+    pixel list, moved out of `acc` at the start and back at the end: adding a pass to a
+    scattered pixel list in place costs about 5 times a contiguous add (numpy's fancy
+    indexing), which is a third of a sample's device time. The sums are the same float64
+    additions in the same order either way."""
+    shared = bool(jobs) and all(j.renderer.sums_kernel is not None and j.slots is None
+                                for j in jobs)
+    if shared:
+        sinks = [Sink(acc, jobs[0].renderer)] * len(jobs)
+    else:
+        index = [j.pixels if j.slots is None else j.slots for j in jobs]
+        sinks = []
+        for j, i in zip(jobs, index):
+            a = Accumulator(len(i))
+            for name in _FIELDS:
+                getattr(a, name)[:] = getattr(acc, name)[i]
+            sinks.append(Sink(a, j.renderer if j.renderer.sums_kernel is not None else None,
+                              by_item=True))
+    out = run_passes(_schedule(jobs, sinks), bar=bar, bar_at=bar_at, bar_step=bar_step,
+                     should_stop=should_stop)
+    if not shared:
+        for i, s in zip(index, sinks):
+            for name in _FIELDS:
+                getattr(acc, name)[i] = getattr(s.acc, name)
+            acc.nonfinite += s.acc.nonfinite
+    return out
