@@ -188,7 +188,7 @@ def render_selective(scene: Scene, plan: Plan | str | os.PathLike, seed: int = 0
         rounds = refine(plan, jobs, acc, stats, groups, w, h, int(plan.budget * num_pixels),
                         done_samples, bar=bar, bar_at=out.tally.samples,
                         should_stop=should_stop, pass_size=pass_size)
-        partial, refinement = rounds.partial, rounds.records
+        partial, refinement, jobs = rounds.partial, rounds.records, jobs + rounds.jobs
     bar.close()
 
     mean, var = _finish(records, jobs, acc, groups)

@@ -22,6 +22,7 @@ from manylights.selective.plan import Plan
 @dataclass
 class Rounds:
     partial: bool              # stopped by should_stop
+    jobs: list[Job]            # the rounds' jobs, in order
     records: list[dict]        # one per round rendered
     samples: int               # samples rendered by the rounds
 
@@ -42,8 +43,8 @@ def refine(plan: Plan, jobs: list[Job], acc: Accumulator, stats: dict[int, Regio
     after their first round's `jobs`: each round estimates every such pixel's per-sample
     relative variance a_i again from all its samples, cuts the (smoothed) a_i / c_i at the
     map's quantiles into levels and gives the levels' pixels new samples as sqrt(a / c). c_i:
-    seconds per sample of the pixel's region. The new jobs are appended to `jobs`; the
-    budget counts `done_samples` (the pilot's) and every job's rendered samples."""
+    seconds per sample of the pixel's region. The budget counts `done_samples` (the
+    pilot's) and the samples every job, of the first round and of the rounds, rendered."""
     vm = plan.map
     h, w = height, width
     rids = sorted(rid for rid in stats if rid in groups)
@@ -57,9 +58,9 @@ def refine(plan: Plan, jobs: list[Job], acc: Accumulator, stats: dict[int, Regio
     cost = np.array([_seconds_per_sample(first[rid], stats[rid]) for rid in rids])
     inside = np.zeros(h * w, bool)
     inside[pixels] = True
-    records, partial, samples = [], False, 0
+    records, partial, samples, later = [], False, 0, []
     for r in range(2, vm.rounds + 1):
-        spent = done_samples + sum(j.rendered() for j in jobs)
+        spent = done_samples + sum(j.rendered() for j in [*jobs, *later])
         # This round's share of what is left: an equal part for it and each round after it.
         left = (budget_samples - spent) / (vm.rounds - r + 1)
         counts = acc.count[pixels].astype(np.int64)
@@ -92,7 +93,7 @@ def refine(plan: Plan, jobs: list[Job], acc: Accumulator, stats: dict[int, Regio
         out = render_jobs(new, acc, bar=bar, bar_at=bar_at + samples, should_stop=should_stop)
         partial = out.partial
         samples += out.tally.samples
-        jobs.extend(new)
+        later.extend(new)
         records.append({"round": r, "samples": int(out.tally.samples), "jobs": len(new),
                         "smooth": vm.refine_smooth, "thresholds": [float(t) for t in cuts],
                         "level_spp": [float(target[level == lv].mean()) if (level == lv).any()
@@ -101,4 +102,4 @@ def refine(plan: Plan, jobs: list[Job], acc: Accumulator, stats: dict[int, Regio
                         "samples_offered": float(left)})
         if partial:
             break
-    return Rounds(partial, records, samples)
+    return Rounds(partial, later, records, samples)
