@@ -1,7 +1,8 @@
 /* Struct layouts shared by every kernel. Each stored struct is mirrored by a numpy dtype in
  * manylights/renderer/records.py, and tests/test_layouts.py checks both against the device's sizeof
  * and offsetof. Stored vectors are float[3] (never float3, whose size is 16 bytes) and are
- * loaded with vload3. */
+ * loaded with vload3. The constants (NO_LIGHT, NO_HIT, LIGHT_*, ...) are #defined by the
+ * header generated from manylights.constants, before every program. */
 
 
 /* The BVH, four children a node (manylights/accel/wide_bvh.py): child k's box is
@@ -14,17 +15,11 @@ typedef struct {
     int pad[4];
 } WideBVHNode;
 
-#define EMPTY_CHILD (-2147483647 - 1)
-
 /* Four triangles, v[vertex][axis][lane], for one float4 Woop test; triangle 4 * packet + lane.
  * Unused lanes hold a triangle of zero area (one vertex three times). */
 typedef struct {
     float v[3][3][4];
 } TrianglePacket;
-
-#define LIGHT_PARALLELOGRAM 0
-#define LIGHT_TRIANGLE 1
-#define LIGHT_POINT 2
 
 typedef struct {
     float p[3];        /* corner of an area light, position of a point light */
@@ -77,9 +72,6 @@ typedef struct {
     int child;          /* interior: first child (the second is child + 1); leaf: light index */
     int is_leaf;
 } LightTreeNode;
-
-/* "No light": the explicit sentinel a light sampler returns with pmf 0. */
-#define NO_LIGHT (-1)
 
 typedef struct {
     int light;
@@ -138,5 +130,3 @@ typedef struct {
     int tri;         /* NO_HIT when nothing was hit */
     float b1, b2;    /* barycentrics of v1 and v2 */
 } Hit;
-
-#define NO_HIT (-1)

@@ -2,16 +2,17 @@
  * four children a node and packets of four triangles (manylights/accel/wide_bvh.py), so each step
  * is one float4 slab test and each leaf one float4 triangle test per packet. */
 
-/* 3 entries a level of the wide tree (at most 32 levels) plus one: manylights.wide_bvh. */
-#define WIDE_STACK_SIZE 97
-
 ALWAYS_INLINE float3 safe_inverse(float3 d)
 {
     return (float3)(1.0f / d.x, 1.0f / d.y, 1.0f / d.z);
 }
 
-ALWAYS_INLINE int leaf_first_packet(int ref) { return (-1 - ref) >> 3; }
-ALWAYS_INLINE int leaf_packets(int ref) { return ((-1 - ref) & 7) + 1; }
+/* A leaf reference: -1 - (first_packet << WIDE_LEAF_PACKET_BITS | packets - 1). */
+ALWAYS_INLINE int leaf_first_packet(int ref) { return (-1 - ref) >> WIDE_LEAF_PACKET_BITS; }
+ALWAYS_INLINE int leaf_packets(int ref)
+{
+    return ((-1 - ref) & ((1 << WIDE_LEAF_PACKET_BITS) - 1)) + 1;
+}
 
 /* The lane of the smallest t (the first of equals, as a scalar loop keeping t < best would). */
 ALWAYS_INLINE int nearest_lane(float4 t)

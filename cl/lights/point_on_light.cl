@@ -12,10 +12,6 @@ typedef struct {
     int dropped;   /* why a sample that could have carried light has pdf 0: DROPPED_* */
 } LightSample;
 
-#define DROPPED_NONE 0
-#define DROPPED_ZERO_DISTANCE 1
-#define DROPPED_INFINITE_PDF 2
-
 inline LightSample sample_area_point(global const Light *L, float3 x, float3 y)
 {
     LightSample ls;

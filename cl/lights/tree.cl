@@ -30,29 +30,24 @@
  * then the one realised (to 1/r, r the bits left), and a child that can contribute is never
  * made impossible by rounding. */
 
-#define TREE_MAX_DEPTH 64
-
-/* cos(theta_e) of every node: the lights here (one-sided diffuse area lights, point lights)
- * all emit over pi/2 beyond each direction of their normal cone (lighttree.THETA_E). */
-#define TREE_COS_THETA_E 0.0f
-
-/* The importance arithmetic is compiled without contraction into fused multiply-adds
+/* TREE_MAX_DEPTH, TREE_COS_THETA_E, TREE_SIN_SLACK and TREE_IMPORTANCE_MAX come from
+ * manylights.constants (the generated header), shared with the host's reference
+ * (manylights.lights.tree.node_importance).
+ *
+ * The importance arithmetic is compiled without contraction into fused multiply-adds
  * (FP_CONTRACT OFF in each function below), so that it rounds the same wherever it is
- * inlined: sample and pmf must compute the very same probabilities. */
-
-/* Angular slack (about radians: it is added to the sine of the bounding sphere's half-angle).
- * The bounds must never cull a node whose lights can contribute, and the float32 arithmetic
- * of the angles (normals and cones stored in float32, products of sines and cosines, the
- * sign tests at exactly pi/2) errs by ~1e-6 rad; 1e-4 covers that with a wide margin, at the
- * price of keeping a negligible sliver exact bounds would cull. (pbrt relies on cos(pi/2) in
- * float being -4e-8 instead, which covers only the exactly-grazing case.) The errors that
- * grow with the coordinates' magnitude are the host's: each node's sphere (centre rounded to
- * float32, radius rounded up from float64 and widened by a few ulps of the node's largest
- * coordinate, lighttree.bounding_spheres) contains its box exactly, so on the device only
- * p - centre rounds, relatively to the distance. */
-#ifndef TREE_SIN_SLACK
-#define TREE_SIN_SLACK 1.0e-4f
-#endif
+ * inlined: sample and pmf must compute the very same probabilities.
+ *
+ * TREE_SIN_SLACK, an angular slack (about radians: it is added to the sine of the bounding
+ * sphere's half-angle): the bounds must never cull a node whose lights can contribute, and
+ * the float32 arithmetic of the angles (normals and cones stored in float32, products of
+ * sines and cosines, the sign tests at exactly pi/2) errs by ~1e-6 rad; 1e-4 covers that with
+ * a wide margin, at the price of keeping a negligible sliver exact bounds would cull. (pbrt
+ * relies on cos(pi/2) in float being -4e-8 instead, which covers only the exactly-grazing
+ * case.) The errors that grow with the coordinates' magnitude are the host's: each node's
+ * sphere (centre rounded to float32, radius rounded up from float64 and widened by a few ulps
+ * of the node's largest coordinate, lighttree.bounding_spheres) contains its box exactly, so
+ * on the device only p - centre rounds, relatively to the distance. */
 
 typedef struct {
     float q;     /* probability of the child `small`, quantised: exactly what fixed_choose uses */
@@ -104,9 +99,6 @@ inline float4 tree_sin_sub_clamped(float4 sin_a, float4 cos_a, float4 sin_b, flo
     #pragma OPENCL FP_CONTRACT OFF
     return select(sin_a * cos_b - cos_a * sin_b, (float4)(0.0f), cos_a > cos_b);
 }
-
-/* Largest importance: half FLT_MAX, so that a sum of two (a child's weight) stays finite. */
-#define TREE_IMPORTANCE_MAX 0x1.0p126f
 
 /* pbrt-v4's LightBounds::Importance of four nodes at the shading point (p, n), for one-sided
  * Lambertian receivers: phi cos(theta') / d^2 times cos(max(0, theta_i - theta_b)), where

@@ -29,17 +29,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from manylights.accel.bvh import BVH, STACK_SIZE
+from manylights.constants import EMPTY_CHILD, WIDE_LEAF_PACKET_BITS, WIDE_STACK_SIZE
 
 WIDE_BVH_NODE_DTYPE = np.dtype([('bounds', '<f4', (3, 2, 4)), ('child', '<i4', (4,)),
                                 ('pad', '<i4', (4,))])
 TRIANGLE_PACKET_DTYPE = np.dtype([('v', '<f4', (3, 3, 4))])
 assert WIDE_BVH_NODE_DTYPE.itemsize == 128 and TRIANGLE_PACKET_DTYPE.itemsize == 144
 
-EMPTY_CHILD = -(2 ** 31)
-MAX_LEAF_PACKETS = 8          # the leaf encoding's 3 bits of packet count
-# The kernel's traversal stack (cl/accel/bvh.cl WIDE_STACK_SIZE): the binary tree is at most
-# STACK_SIZE - 2 deep, so the wide one at most STACK_SIZE / 2, and 3 entries a level + 1.
-WIDE_STACK_SIZE = 3 * (STACK_SIZE // 2) + 1
+MAX_LEAF_PACKETS = 1 << WIDE_LEAF_PACKET_BITS   # the leaf encoding's bits of packet count
+# The kernel's traversal stack: the binary tree is at most STACK_SIZE - 2 deep, so the wide
+# one at most STACK_SIZE / 2, and 3 entries a level + 1.
+assert WIDE_STACK_SIZE == 3 * (STACK_SIZE // 2) + 1
 
 
 @dataclass

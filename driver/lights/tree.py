@@ -11,7 +11,7 @@ Layout (LIGHT_TREE_NODE_DTYPE, cl/types.cl's LightTreeNode, 48 bytes a node):
   sphere of their box, see bounding_spheres), their power ``phi`` (luminance,
   buffers.light_power) and a normal cone (axis ``w``, ``cos_theta_o`` and ``sin_theta_o``:
   every light's normal lies within theta_o of w) with the emission spread theta_e = pi/2
-  beyond it, the same for every node (cl/lights/tree.cl's TREE_COS_THETA_E: one-sided
+  beyond it, the same for every node (manylights.constants.TREE_COS_THETA_E: one-sided
   diffuse area lights and point lights both emit over a hemisphere around each direction of
   their cone; a point light's cone is the whole sphere, cos_theta_o = -1);
 - ``trails[l]`` holds the path from the root to light l's leaf: bit d is 1 where the path
@@ -66,9 +66,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from manylights.renderer.records import LIGHT_TREE_NODE_DTYPE, light_power
+from manylights.constants import (TREE_COS_THETA_E, TREE_IMPORTANCE_MAX, TREE_MAX_DEPTH,
+                                  TREE_SIN_SLACK)
 from manylights.scene.model import LIGHT_PARALLELOGRAM, LIGHT_POINT, Lights
 
-DEPTH_LIMIT = 63                        # trails are 64-bit; bit 63 marks "not in the tree"
+DEPTH_LIMIT = TREE_MAX_DEPTH - 1        # trails are 64-bit; bit 63 marks "not in the tree"
 NOT_IN_TREE = np.uint64(0xFFFF_FFFF_FFFF_FFFF)
 BUCKETS = 12
 THETA_E = 0.5 * math.pi                 # every light here emits over pi/2 beyond its cone
@@ -589,9 +591,7 @@ def _best_splits(dat, count, B):
 # ---------------------------------------------------------------------------------------------
 # Reference of the device's node importance (cl/lights/tree.cl), for tests
 
-TREE_SIN_SLACK = 1.0e-4      # as in tree.cl
-TREE_COS_THETA_E = 0.0       # as in tree.cl: cos(THETA_E)
-TREE_IMPORTANCE_MAX = 2.0 ** 126   # as in tree.cl: half FLT_MAX (a sum of two stays finite)
+# TREE_SIN_SLACK, TREE_COS_THETA_E (cos(THETA_E)) and TREE_IMPORTANCE_MAX: manylights.constants.
 
 
 def node_importance(nodes: np.ndarray, p, n) -> np.ndarray:

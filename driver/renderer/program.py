@@ -16,6 +16,7 @@ from importlib import resources
 
 from manylights.lights import registry as est
 from manylights.errors import ManylightsError
+from manylights.renderer.header import HEADER_NAME, header_text
 from manylights.renderer.options import RenderOptions
 from manylights.scene.model import LIGHT_PARALLELOGRAM, LIGHT_POINT, LIGHT_TRIANGLE, Scene
 
@@ -35,14 +36,17 @@ def cl_source(name: str) -> str:
     return resources.files("manylights.cl").joinpath(name).read_text(encoding="utf-8")
 
 
-# Prepended to every program (tests' small ones too): inline versions of hot builtins.
+# Prepended to every program (tests' small ones too): inline versions of hot builtins, then
+# the header generated from the host's declarations (constants, structs, Scene).
 PRELUDE = "inline_builtins.cl"
 
 
 def assemble(files: list[str]) -> str:
-    parts = []
-    for f in [PRELUDE] + [f for f in files if f != PRELUDE]:
-        parts.append(f'#line 1 "{f}"\n{cl_source(f)}\n')
+    parts = [f'#line 1 "{PRELUDE}"\n{cl_source(PRELUDE)}\n',
+             f'#line 1 "{HEADER_NAME}"\n{header_text()}\n']
+    for f in files:
+        if f != PRELUDE:
+            parts.append(f'#line 1 "{f}"\n{cl_source(f)}\n')
     return "".join(parts)
 
 

@@ -16,9 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-LIGHT_PARALLELOGRAM = 0
-LIGHT_TRIANGLE = 1
-LIGHT_POINT = 2
+from manylights.constants import LIGHT_PARALLELOGRAM, LIGHT_POINT, LIGHT_TRIANGLE
 
 LIGHT_TYPE_NAMES = {LIGHT_PARALLELOGRAM: "parallelogram", LIGHT_TRIANGLE: "triangle",
                     LIGHT_POINT: "point"}
