@@ -8,19 +8,31 @@ import signal
 import sys
 from pathlib import Path
 
-from manylights import __version__
+from manylights.version import __version__
 from manylights.arguments import add_render_options, parse_defines, render_options
 from manylights.errors import ManylightsError
 
 EXIT_USAGE = 2
 
 
+EXIT_INTERRUPTED = 130   # 128 + SIGINT: stopped by Ctrl-C, what was rendered written
+EXIT_TERMINATED = 143    # 128 + SIGTERM: the same, after SIGTERM
+EXIT_STATUSES = ("exit status: 0 finished; 2 bad input (a one-line error, nothing written); "
+                 "130 after Ctrl-C and 143 after SIGTERM: the render stopped after its current "
+                 "pass and wrote what it had, marked partial (a second Ctrl-C aborts, 130, "
+                 "writing nothing)")
+
+
 class StopFlag:
     """The first Ctrl-C (or SIGTERM) asks the render to stop after the current pass and write
-    what it has; a second Ctrl-C aborts at once."""
+    what it has; a second Ctrl-C aborts at once. `signum` is the first signal received."""
 
     def __init__(self):
-        self.requested = False
+        self.signum = None
+
+    @property
+    def requested(self) -> bool:
+        return self.signum is not None
 
     def __call__(self) -> bool:
         return self.requested
@@ -28,18 +40,23 @@ class StopFlag:
     def _handle(self, signum, frame):
         if self.requested and signum == signal.SIGINT:
             raise KeyboardInterrupt
-        self.requested = True
+        if self.signum is None:
+            self.signum = signum
         print("\nmanylights: stopping after this pass (Ctrl-C again to abort)", file=sys.stderr)
 
     def install(self):
         signal.signal(signal.SIGINT, self._handle)
         signal.signal(signal.SIGTERM, self._handle)
 
+    def exit_status(self) -> int:
+        """0, or the status that says which signal stopped the render (128 + its number)."""
+        return {None: 0, signal.SIGINT: EXIT_INTERRUPTED,
+                signal.SIGTERM: EXIT_TERMINATED}.get(self.signum, 128 + int(self.signum or 0))
+
 
 def cmd_render(args) -> int:
-    from manylights.renderer.output import write_exr, write_json, write_png
-    from manylights.renderer.loop import render
-    from manylights.scene.mitsuba_xml import load_scene
+    from manylights import api
+    from manylights.renderer.output import write_json
 
     if args.spp is not None and args.spp < 1:
         raise ManylightsError(f"--spp must be at least 1 (got {args.spp})")
@@ -47,7 +64,7 @@ def cmd_render(args) -> int:
         raise ManylightsError(f"--pass-size must be at least 1 (got {args.pass_size})")
     if not math.isfinite(args.exposure):
         raise ManylightsError(f"--exposure must be a finite number of stops (got {args.exposure})")
-    scene = load_scene(args.scene, parse_defines(args.define))
+    scene = api.load(args.scene, **parse_defines(args.define))
     out = Path(args.output or args.resume or Path(args.scene).with_suffix(".exr").name)
     png = Path(args.png) if args.png else out.with_suffix(".png")
     js = Path(args.json) if args.json else out.with_suffix(".json")
@@ -63,66 +80,43 @@ def cmd_render(args) -> int:
         raise ManylightsError("--cluster renders plain renders only (not --regions or --adaptive)")
     if args.png_overlay and not (args.regions or args.adaptive is not None):
         raise ManylightsError("--png-overlay draws region borders: it needs --regions or --adaptive")
-    resume = None
+    resume = {}
     if args.resume:
         if args.regions or args.adaptive is not None:
             raise ManylightsError("--resume continues plain renders only (not --regions or --adaptive)")
-        resume = _load_resume(args, options, scene)
+        acc, record = _load_resume(args, options, scene)
+        resume = dict(accumulator=acc, start_sample=record["next_sample"])
     if args.seed is None:
         args.seed = 0
     plan = None
     if args.regions:
         from manylights.selective.plan import load_plan
-        plan = load_plan(args.regions)
+        plan = load_plan(args.regions)   # checked before the first pass
     stop = StopFlag()
     stop.install()
-    common = dict(seed=args.seed, device=args.device, progress=not args.quiet, should_stop=stop,
-                  pass_size=args.pass_size)
-    if plan is not None:
-        from manylights.selective.render import render_selective
-        result = render_selective(scene, plan, spp=args.spp, options=options, **common)
-    elif args.adaptive is not None:
-        from manylights.selective.render import render_adaptive
-        result = render_adaptive(scene, args.adaptive, options, pilot_spp=args.pilot_spp,
-                                 max_spp=args.spp, **common)
-    elif getattr(args, "cluster", None):
-        from manylights.renderer.distributed import render_distributed
-        more = {} if resume is None else dict(accumulator=resume[0],
-                                              start_sample=resume[1]["next_sample"])
-        result = render_distributed(scene, options, spp=args.spp, cluster=args.cluster,
-                                    **more, **common)
-    elif resume is not None:
-        acc, record = resume
-        result = render(scene, options, spp=args.spp, accumulator=acc,
-                        start_sample=record["next_sample"], **common)
+    result = api.render(scene, options, args.spp, args.seed,
+                        regions=plan, adaptive=args.adaptive, pilot_spp=args.pilot_spp,
+                        device=args.device, progress=not args.quiet,
+                        pass_size=args.pass_size, cluster=args.cluster, should_stop=stop,
+                        **resume)
+    meta = result.record
+    if result.region is not None:
+        result.write(out)
     else:
-        result = render(scene, options, spp=args.spp, **common)
-    meta = result.metadata
-    region = getattr(result, "region", None)
-    if region is not None:
-        from manylights.selective.render import region_attributes
-        write_exr(out, result, {"region": region}, region_attributes(result))
-    else:
-        _write_exr_resumable(out, result, args, options)
+        _write_exr_resumable(out, result.raw, args, options)
     if not args.no_png:
-        rgb = result.mean
-        if args.png_overlay:
-            from manylights.selective.maps import overlay_borders
-            rgb = overlay_borders(rgb, region, args.exposure)
-        write_png(png, rgb, args.exposure, {f"manylights:{k}": meta[k] for k in
-                                            ("scene", "estimator", "spp", "seed")})
-    record = dict(meta, output=str(out), png=None if args.no_png else str(png))
-    write_json(js, record)
+        result.write(png, args.exposure, overlay=args.png_overlay)
+    write_json(js, dict(meta, output=str(out), png=None if args.no_png else str(png)))
     if not args.quiet:
         state = "PARTIAL " if result.partial else ""
         spp = (f"{len(meta['regions'])} regions, {meta['mean_spp']:.1f} spp mean "
-               f"({meta['spp']} max)" if region is not None else f"{meta['spp']} spp")
+               f"({meta['spp']} max)" if result.region is not None else f"{meta['spp']} spp")
         print(f"{state}{out}: {spp}, {meta['estimator']}, "
               f"{meta['seconds']:.2f} s ({meta['kernel_seconds']:.2f} s kernel), "
               f"{meta['samples_per_second'] / 1e6:.2f} M samples/s, "
               f"{meta['shadow_rays_per_second'] / 1e6:.2f} M shadow rays/s, "
               f"{meta['nonfinite_samples']} non-finite samples", file=sys.stderr)
-    return 0
+    return stop.exit_status()
 
 
 def _scene_identity(args) -> str:
@@ -204,12 +198,13 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     from manylights.lights.registry import REGISTRY
-    ap = _Parser(prog="manylights", description=(
+    ap = _Parser(prog="manylights", epilog=EXIT_STATUSES, description=(
         "A many-light renderer: which light gets the shadow ray, and what each answer costs."))
     ap.add_argument("--version", action="version", version=f"manylights {__version__}")
     sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
-    r = sub.add_parser("render", help="render a scene file to EXR, PNG and a JSON record")
+    r = sub.add_parser("render", help="render a scene file to EXR, PNG and a JSON record",
+                       epilog=EXIT_STATUSES)
     r.add_argument("scene", help="scene file (Mitsuba 3 XML subset)")
     r.add_argument("--estimator", default="uniform", choices=sorted(REGISTRY),
                    help="direct-light estimator (default: uniform)")
@@ -264,7 +259,7 @@ def main(argv=None) -> int:
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("manylights: aborted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

@@ -14,7 +14,7 @@ from typing import Iterator
 
 import numpy as np
 
-from manylights import __version__
+from manylights.version import __version__
 from manylights.errors import ManylightsError
 from manylights.renderer.accumulate import Accumulator
 from manylights.renderer.options import RenderOptions

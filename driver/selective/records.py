@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from manylights import __version__
+from manylights.version import __version__
 from manylights.lights.registry import option_record
 from manylights.renderer.accumulate import Accumulator
 from manylights.renderer.loop import RenderResult

@@ -121,9 +121,39 @@ def test_the_graph_covers_the_package():
     assert "manylights.arguments" in graph["manylights.cli"]
 
 
+def one_cycle(graph: dict[str, set[str]], component: list[str]) -> list[str]:
+    """A shortest import cycle through the component's first module (breadth first inside
+    the component), as the list of modules along it, the first again at the end."""
+    start, inside = component[0], set(component)
+    back = {start: None}
+    todo = [start]
+    while todo:
+        nxt = []
+        for v in todo:
+            for w in sorted(graph[v] & inside):
+                if w == start:
+                    path = [v]
+                    while back[path[-1]] is not None:
+                        path.append(back[path[-1]])
+                    return path[::-1] + [start]
+                if w not in back:
+                    back[w] = v
+                    nxt.append(w)
+        todo = nxt
+    raise AssertionError(f"{component} is not a cycle")
+
+
+def test_one_cycle_is_a_path_of_imports():
+    g = {"a": {"b", "d"}, "b": {"c"}, "c": {"a"}, "d": {"b"}}
+    assert one_cycle(g, ["a", "b", "c", "d"]) == ["a", "b", "c", "a"]
+    assert one_cycle({"d": {"d"}}, ["d"]) == ["d", "d"]
+
+
 def test_no_import_cycles():
-    found = cycles(import_graph())
-    assert not found, "import cycles: " + "; ".join(" <-> ".join(c) for c in found)
+    graph = import_graph()
+    found = [" -> ".join(one_cycle(graph, c)) + f" (of {len(c)} modules in a cycle)"
+             for c in cycles(graph)]
+    assert not found, "import cycles: " + "; ".join(found)
 
 
 def reachable(graph: dict[str, set[str]], start: str) -> set[str]:

@@ -74,7 +74,7 @@ def test_sigterm_writes_partial_and_resume_matches_uninterrupted(tmp_path):
     time.sleep(1.0)          # let it compile and render a few passes
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 0, err
+    assert proc.returncode == 143, err   # 128 + SIGTERM: stopped, partial output written
     ch, meta = read_exr(out)
     assert meta["manylights:partial"] == 1
     done = int(meta["manylights:spp"])
