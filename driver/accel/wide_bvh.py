@@ -3,7 +3,8 @@ with triangles packed four to a leaf packet, so that one SIMD slab test checks f
 one SIMD Woop test checks four triangles (Embree's BVH4 + triangle4 on CPUs; a binary tree
 visited one box at a time leaves the vector units idle).
 
-Layouts (mirrored by cl/types.cl, checked by tests/test_layouts.py)::
+Layouts (WIDE_BVH_NODE, TRIANGLE_PACKET below: the C typedefs are generated from them; checked
+by tests/renderer/test_layouts.py)::
 
     typedef struct { float bounds[3][2][4]; int child[4]; int pad[4]; } WideBVHNode;  /* 128 B */
     typedef struct { float v[3][3][4]; } TrianglePacket;                             /* 144 B */
@@ -30,10 +31,25 @@ import numpy as np
 
 from manylights.accel.bvh import BVH, STACK_SIZE
 from manylights.constants import EMPTY_CHILD, WIDE_LEAF_PACKET_BITS, WIDE_STACK_SIZE
+from manylights.renderer.layout import Struct
 
-WIDE_BVH_NODE_DTYPE = np.dtype([('bounds', '<f4', (3, 2, 4)), ('child', '<i4', (4,)),
-                                ('pad', '<i4', (4,))])
-TRIANGLE_PACKET_DTYPE = np.dtype([('v', '<f4', (3, 3, 4))])
+WIDE_BVH_NODE = Struct(
+    "WideBVHNode",
+    "The BVH, four children a node (manylights.accel.wide_bvh): child k's box is "
+    "bounds[axis][0 = min, 1 = max][k], so one float4 slab test checks all four.", [
+        ("bounds", "<f4", (3, 2, 4)),
+        ("child", "<i4", (4,), ">= 0: an interior node; EMPTY_CHILD: none; other negative "
+         "values: a leaf of packets, -1 - (first_packet << WIDE_LEAF_PACKET_BITS | packets - 1)"),
+        ("pad", "<i4", (4,)),
+    ])
+TRIANGLE_PACKET = Struct(
+    "TrianglePacket",
+    "Four triangles, v[vertex][axis][lane], for one float4 Woop test; triangle 4 * packet + "
+    "lane. Unused lanes hold a triangle of zero area (one vertex three times).", [
+        ("v", "<f4", (3, 3, 4)),
+    ])
+WIDE_BVH_NODE_DTYPE = WIDE_BVH_NODE.dtype
+TRIANGLE_PACKET_DTYPE = TRIANGLE_PACKET.dtype
 assert WIDE_BVH_NODE_DTYPE.itemsize == 128 and TRIANGLE_PACKET_DTYPE.itemsize == 144
 
 MAX_LEAF_PACKETS = 1 << WIDE_LEAF_PACKET_BITS   # the leaf encoding's bits of packet count

@@ -2,7 +2,7 @@
 2018, "Importance Sampling of Many Lights with Adaptive Tree Splitting"; the facts and
 formulas of pbrt-v4's BVHLightSampler and LightBounds). cl/lights/tree.cl walks it.
 
-Layout (LIGHT_TREE_NODE_DTYPE, cl/types.cl's LightTreeNode, 48 bytes a node):
+Layout (records.LIGHT_TREE_NODE, the device's LightTreeNode, 48 bytes a node):
 
 - node 0 is the root; an interior node has ``is_leaf = 0`` and children ``child`` and
   ``child + 1`` (siblings are adjacent: the device reads and evaluates them together); a leaf

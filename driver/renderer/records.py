@@ -1,6 +1,8 @@
-"""numpy mirrors of the structs in cl/types.cl, and the conversion of a Scene into them.
-
-tests/test_layouts.py checks every dtype here against the device's sizeof and offsetof.
+"""The structs the device reads from its buffers, declared once (manylights.renderer.layout:
+the numpy dtype and the C typedef of the generated header both come from these fields), and
+the conversion of a Scene into them. The wide BVH's two are declared in
+manylights.accel.wide_bvh. tests/renderer/test_layouts.py checks every one against the
+device's sizeof and offsetof.
 """
 
 from __future__ import annotations
@@ -9,34 +11,70 @@ import math
 
 import numpy as np
 
+from manylights.renderer.layout import Struct
 from manylights.scene.model import LIGHT_POINT, Lights, Scene, Sensor
-from manylights.accel.wide_bvh import TRIANGLE_PACKET_DTYPE, WIDE_BVH_NODE_DTYPE
 
-LIGHT_DTYPE = np.dtype([("p", "<f4", (3,)), ("type", "<i4"),
-                        ("e1", "<f4", (3,)), ("area", "<f4"),
-                        ("e2", "<f4", (3,)), ("power", "<f4"),
-                        ("n", "<f4", (3,)), ("pad0", "<i4"),
-                        ("emission", "<f4", (3,)), ("pad1", "<i4")])
+F, I = "<f4", "<i4"
 
-MATERIAL_DTYPE = np.dtype([("reflectance", "<f4", (3,)), ("twosided", "<i4")])
+LIGHT = Struct("Light", "A light: area (parallelogram, triangle) or point.", [
+    ("p", F, (3,), "corner of an area light, position of a point light"),
+    ("type", I, (), "LIGHT_*"),
+    ("e1", F, (3,), "edges: the light's points are p + a e1 + b e2"),
+    ("area", F, (), "0 for a point light"),
+    ("e2", F, (3,)),
+    ("power", F, (), "emitted power (luminance), for power-proportional choice"),
+    ("n", F, (3,), "unit normal, the side an area light emits on"),
+    ("pad0", I),
+    ("emission", F, (3,), "radiance (area) or intensity (point)"),
+    ("pad1", I),
+])
 
-CAMERA_DTYPE = np.dtype([("origin", "<f4", (3,)), ("tan_x", "<f4"),
-                         ("forward", "<f4", (3,)), ("tan_y", "<f4"),
-                         ("right", "<f4", (3,)), ("width", "<i4"),
-                         ("up", "<f4", (3,)), ("height", "<i4")])
+MATERIAL = Struct("Material", "A Lambertian BSDF.", [
+    ("reflectance", F, (3,)),
+    ("twosided", I, (), "1: reflects on both sides"),
+])
 
-ALIAS_DTYPE = np.dtype([("prob", "<f4"), ("alias", "<i4"), ("pmf", "<f4"), ("pad", "<i4")])
+CAMERA = Struct("Camera", "A pinhole camera (records.camera_record).", [
+    ("origin", F, (3,)),
+    ("tan_x", F, (), "half-extent of the film at unit distance, right"),
+    ("forward", F, (3,)),
+    ("tan_y", F, (), "half-extent of the film at unit distance, up"),
+    ("right", F, (3,)),
+    ("width", I, (), "pixels"),
+    ("up", F, (3,)),
+    ("height", I, (), "pixels"),
+])
 
-LIGHT_TREE_NODE_DTYPE = np.dtype([("centre", "<f4", (3,)), ("radius", "<f4"),
-                                  ("w", "<f4", (3,)), ("phi", "<f4"),
-                                  ("cos_theta_o", "<f4"), ("sin_theta_o", "<f4"),
-                                  ("child", "<i4"), ("is_leaf", "<i4")])
+ALIAS_ENTRY = Struct("AliasEntry", "Walker/Vose alias table for power-proportional choice, "
+                     "built in float64 on the host (manylights.lights.alias).", [
+    ("prob", F, (), "probability of keeping this cell rather than taking its alias"),
+    ("alias", I),
+    ("pmf", F, (), "the light's own selection probability, for pmf(light) in O(1)"),
+    ("pad", I),
+])
 
-# struct name in cl/types.cl -> dtype, for the layout test
-STRUCTS = {"WideBVHNode": WIDE_BVH_NODE_DTYPE, "TrianglePacket": TRIANGLE_PACKET_DTYPE,
-           "Light": LIGHT_DTYPE, "Material": MATERIAL_DTYPE,
-           "Camera": CAMERA_DTYPE, "AliasEntry": ALIAS_DTYPE,
-           "LightTreeNode": LIGHT_TREE_NODE_DTYPE}
+LIGHT_TREE_NODE = Struct(
+    "LightTreeNode",
+    "A node of the light BVH (Conty Estevez & Kulla 2018, as pbrt-v4's BVHLightSampler; "
+    "manylights.lights.tree); siblings are adjacent, so the two children the descent "
+    "evaluates together are one read. The bounding sphere (not pbrt's box) is what the "
+    "importance uses, computed on the host, so the device does not recompute a centre and a "
+    "radius at every visit.", [
+        ("centre", F, (3,), "bounding sphere of the lights below: contains their box"),
+        ("radius", F),
+        ("w", F, (3,), "normal cone axis: every light's normal is within theta_o of w"),
+        ("phi", F, (), "emitted power (luminance) of the lights below"),
+        ("cos_theta_o", F),
+        ("sin_theta_o", F),
+        ("child", I, (), "interior: first child (the second is child + 1); leaf: light index"),
+        ("is_leaf", I),
+    ])
+
+LIGHT_DTYPE = LIGHT.dtype
+MATERIAL_DTYPE = MATERIAL.dtype
+CAMERA_DTYPE = CAMERA.dtype
+ALIAS_DTYPE = ALIAS_ENTRY.dtype
+LIGHT_TREE_NODE_DTYPE = LIGHT_TREE_NODE.dtype
 
 # Rec. 709 luminance weights, for a light's power as one number.
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
