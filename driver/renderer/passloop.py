@@ -65,9 +65,10 @@ def start_accumulator(num_pixels: int, spp: int, accumulator: Accumulator | None
     return accumulator
 
 
-def sample_passes(start: int, end: int, pass_size: int) -> list[tuple[int, int]]:
-    """(first sample, count) of passes of `pass_size` covering start .. end - 1."""
-    return [(s0, min(pass_size, end - s0)) for s0 in range(start, end, pass_size)]
+def sample_passes(start: int, end: int, pass_size: int) -> Iterator[tuple[int, int]]:
+    """(first sample, count) of passes of `pass_size` covering start .. end - 1, made as
+    pulled: a render until a time budget is spent asks for up to 2^32 - 1 samples."""
+    return ((s0, min(pass_size, end - s0)) for s0 in range(start, end, pass_size))
 
 
 class Sink:
