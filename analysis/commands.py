@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import sys
+import time
 from pathlib import Path
 
 from manylights.arguments import add_render_options, parse_defines, render_options
@@ -12,6 +13,7 @@ from manylights.errors import ManylightsError
 
 DEFAULT_SPP_BUDGETS = "1,2,4,8,16"
 DEFAULT_TIME_BUDGETS = "0.25,0.5,1,2"
+DEFAULT_RUNS = 4  # analysis.compare.DEFAULT_RUNS, not imported: the parser stays light
 
 
 # ----------------------------------------------------------------------------- shared flags
@@ -30,12 +32,6 @@ def _options(args, estimator: str):
     if args.pass_size is not None and args.pass_size < 1:
         raise ManylightsError(f"--pass-size must be at least 1 (got {args.pass_size})")
     return render_options(args, estimator)
-
-
-def _options_text(opts) -> str:
-    d = opts.as_dict()
-    d.pop("estimator", None)
-    return ", ".join(f"{k}={'scene' if v is None else v}" for k, v in d.items())
 
 
 def _out_dir(path) -> Path:
@@ -57,12 +53,17 @@ def _warn(text: str) -> None:
 
 # ---------------------------------------------------------------------------------- variance
 
+VARIANCE_MAPS = (("variance", "variance of the pixel mean"),
+                 ("relvar", "relative variance var / (mean^2 + 0.01)"),
+                 ("ratio", "across-runs / estimated variance"))
+
+
 def cmd_variance(args) -> int:
     from manylights.renderer.output import exr_metadata, write_json
     from manylights.scene.mitsuba_xml import load_scene
 
     from . import plots, variance
-    from .images import write_channels_exr, write_png8
+    from .images import write_channels_exr
 
     if args.spp < 2:
         raise ManylightsError(f"--spp must be at least 2 for a variance (got {args.spp})")
@@ -78,47 +79,56 @@ def cmd_variance(args) -> int:
     channels = {}
     for i, c in enumerate("RGB"):
         channels[c] = study["mean"][..., i]
-    for name, key in (("variance", "variance"), ("relvar", "relvar"), ("across", "across"),
-                      ("ratio", "ratio")):
-        if key in study:
+    for name in ("variance", "relvar", "across", "ratio"):
+        if name in study:
             for i, c in enumerate("RGB"):
-                channels[f"{name}.{c}"] = study[key][..., i]
+                channels[f"{name}.{c}"] = study[name][..., i]
     exr_meta = exr_metadata(meta)
     exr_meta.update({"manylights:runs": args.runs,
                      "manylights:seeds": ",".join(map(str, study["seeds"]))})
-    files = {"exr": out / "variance.exr", "variance_png": out / "variance.png",
-             "relvar_png": out / "relvar.png", "json": out / "variance.json"}
-    write_channels_exr(files["exr"], channels, exr_meta)
+    write_channels_exr(out / "variance.exr", channels, exr_meta)
+    files = {"exr": "variance.exr"}
 
     scales = {}
-    pngs = [("variance_png", "variance", "variance of the pixel mean"),
-            ("relvar_png", "relvar", "relative variance var/(mean^2+0.01)")]
-    if "ratio" in study:
-        files["ratio_png"] = out / "ratio.png"
-        pngs.append(("ratio_png", "ratio", f"across-runs / estimated variance ({args.runs} runs)"))
-    for key, arr, title in pngs:
+    for arr, title in VARIANCE_MAPS:
+        if arr not in study:
+            continue
         values = variance.channel_mean(study[arr])
         lo, hi = (0.1, 10.0) if arr == "ratio" else plots.auto_range(values)
         scales[arr] = {"lo": lo, "hi": hi, "log": True, "shows": "mean of R, G, B"}
-        write_png8(files[key], plots.false_colour(values, lo, hi, log=True, title=title),
-                   {"manylights:shows": f"{arr}, mean of R, G, B, log scale {lo:g} .. {hi:g}"})
+        if arr == "ratio":
+            title += f" ({args.runs} runs)"
+        fig = plots.maps([(f"{meta['estimator']}, {args.spp} spp", values)], lo, hi, True,
+                         title, f"{arr}, mean of R, G, B")
+        for name in plots.save(fig, out / arr, metadata={
+                "manylights:shows": f"{arr}, mean of R, G, B, log scale {lo:g} .. {hi:g}"}):
+            files[name.replace(".", "_")] = name
 
     summ = study["summary"]
     record = {k: meta[k] for k in ("scene", "estimator", "integrator", "mis", "options",
                                    "device", "width", "height", "num_lights", "version",
                                    "host", "defines", "pass_size")}
     record.update({"spp": args.spp, "runs": args.runs, "seeds": study["seeds"],
+                   "setup_seconds": study["setup_seconds"],
+                   "compile_seconds": study["compile_seconds"],
+                   "warmup_seconds": study["warmup_seconds"],
                    "kernel_seconds": study["kernel_seconds"],
                    "wall_seconds": study["wall_seconds"],
+                   "run_wall_seconds": study["run_wall_seconds"],
+                   "run_kernel_seconds": study["run_kernel_seconds"],
+                   "timing": "warm: the program is built and a 1-spp render run before the "
+                             "timed runs; set-up and warm-up seconds are apart",
                    "nonfinite_samples": study["nonfinite_samples"], "eps": 1e-2,
-                   "summary": summ, "png_scales": scales,
-                   "files": {k: str(v) for k, v in files.items()},
+                   "summary": summ, "png_scales": scales, "files": files,
                    "ratio_definition": "across-runs variance (ddof=1) / mean over runs of each "
                                        "render's sum/sum-of-squares variance of the mean"})
-    write_json(files["json"], record)
+    files["json"] = "variance.json"
+    write_json(out / "variance.json", record)
     if study["nonfinite_samples"]:
         _warn(f"{study['nonfinite_samples']} non-finite samples were left out (a bug)")
     line = (f"{out}: {meta['estimator']}, {args.spp} spp x {args.runs} run(s), "
+            f"{study['wall_seconds'] / args.runs:.3g} s wall per run (warm; set-up "
+            f"{study['setup_seconds']:.3g} s, warm-up {study['warmup_seconds']:.3g} s), "
             f"mean relative variance {summ['relvar']['mean']:.4g} (expected relMSE)")
     if summ.get("ratio_mean") is not None:
         ok = "within" if summ["ratio_within_bound"] else "OUTSIDE"
@@ -169,19 +179,13 @@ def _parse_crop(text, width, height):
 
 
 def cmd_compare(args) -> int:
-    from manylights.lights import registry as est
-    from manylights.renderer.output import to_srgb8, write_json
+    from manylights.renderer.passes import DeviceScene
     from manylights.scene.mitsuba_xml import load_scene
 
-    from . import compare, plots, raster, report
-    from .images import write_csv, write_png8, write_text
+    from . import compare, compare_files, report, summary
+    from .plots import format_number
+    from .variants import parse_variants
 
-    names = [n.strip() for n in args.estimators.split(",") if n.strip()]
-    if not names:
-        raise ManylightsError("--estimators: no estimators given")
-    for n in names:
-        est.get(n)
-    names = list(dict.fromkeys(names))
     budgets = _parse_budgets(args.budgets or (DEFAULT_TIME_BUDGETS if args.time
                                               else DEFAULT_SPP_BUDGETS), args.time)
     if not (args.target > 0 and math.isfinite(args.target)):
@@ -192,11 +196,15 @@ def cmd_compare(args) -> int:
         raise ManylightsError(f"--reference-spp must be at least 1 (got {args.reference_spp})")
     if args.seed < 0:
         raise ManylightsError(f"--seed must be at least 0 (got {args.seed})")
-    base = _options(args, names[0])
+    if not 1 <= args.runs <= 1000:
+        raise ManylightsError(f"--runs must be in 1..1000 (got {args.runs})")
+    base = _options(args, "uniform")
+    variants = parse_variants(args.estimators, base)
     scene = load_scene(args.scene, parse_defines(args.define))
     width, height = scene.sensor.width, scene.sensor.height
     crop = _parse_crop(args.crop, width, height)
-    seeds = compare.assign_seeds(names, budgets, args.seed)
+    labels = [v.label for v in variants]
+    seeds = compare.assign_seeds(labels, budgets, args.runs, args.seed)
     ref_seed = args.seed + len(seeds)
     if ref_seed >= compare.SEED_LIMIT:
         raise ManylightsError("--seed is too large: every render's seed must fit in 32 bits")
@@ -208,103 +216,43 @@ def cmd_compare(args) -> int:
                             f"renders of the same options would share its random numbers "
                             f"(choose --seed so they differ)")
     out = _out_dir(args.output)
+    t0 = time.perf_counter()
+    ds = DeviceScene(scene, args.device)
+    scene_setup = time.perf_counter() - t0
     if not args.reference:
         ref_spp = args.reference_spp
         if ref_spp is None:
             ref_spp = 64 if args.time else max(64, 4 * int(max(budgets)))
         _say(args, f"reference: estimator all, {ref_spp} spp, seed {ref_seed}")
         reference = compare.render_reference(scene, ref_spp, ref_seed, base, args.device,
-                                             args.pass_size)
+                                             args.pass_size,
+                                             renderer=ds.renderer(base.with_(estimator="all")))
 
     def progress(row):
-        _say(args, f"{row['estimator']:>16} {plots.format_number(float(row['budget'])):>6} "
-                   f"{row['budget_kind']}: {row['spp']:>6} spp, relMSE {row['relmse']:.4g}, "
-                   f"{row['wall_seconds']:.3f} s wall, {row['kernel_seconds']:.3f} s kernel")
+        _say(args, f"{row['estimator']:>16} {format_number(float(row['budget'])):>6} "
+                   f"{row['budget_kind']} run {row['run']}: {row['spp']:>6} spp, relMSE "
+                   f"{row['relmse']:.4g}, {row['wall_seconds']:.3f} s wall, "
+                   f"{row['kernel_seconds']:.3f} s kernel")
 
-    images = {}
-    renderers = {}
-    rows = compare.run_comparison(scene, names, budgets, reference, options=base,
-                                  time_budget=args.time, seed=args.seed, device=args.device,
-                                  pass_size=args.pass_size, images=images, on_row=progress,
-                                  renderers=renderers)
-    summary = compare.summarise(rows, args.target)
-    min_relmse = min(r["relmse"] for r in rows)
-    if reference.estimated_relmse is not None and reference.estimated_relmse > min_relmse / 10:
-        warnings.append(f"the reference is too noisy: its estimated relMSE "
-                        f"{reference.estimated_relmse:.3g} exceeds 1/10 of the smallest relMSE "
-                        f"measured ({min_relmse:.3g}); render it with more samples")
-    spiky = [r for r in rows if r["relmse_top_share"] >= 0.5]
-    if spiky:
-        k = max(1, math.ceil(compare.TOP_FRACTION * width * height))
-        warnings.append(f"in {len(spiky)} of {len(rows)} renders half or more of the relMSE "
-                        f"comes from the worst 0.1 % of pixels ({k}): rare bright paths (such "
-                        f"as camera rays grazing small emitters), or pixels where the reference "
-                        f"missed them, decide those numbers; expect noisy curves")
-    bad = sum(r["nonfinite_samples"] for r in rows)
-    if bad:
-        warnings.append(f"{bad} non-finite samples were left out of the renders (a bug)")
+    _say(args, f"building and warming {len(variants)} program(s); then {args.runs} run(s) of "
+               f"{len(budgets)} budget(s) each")
+    comp = compare.run_comparison(scene, variants, budgets, reference, runs=args.runs,
+                                  options=base, time_budget=args.time, seed=args.seed,
+                                  pass_size=args.pass_size, exposure=args.exposure,
+                                  on_row=progress, device_scene=ds)
+    comp.scene_setup_seconds = scene_setup
+    tabs = summary.tables(comp, args.target)
+    warnings += compare_files.warnings_for(comp, reference, width, height)
     for w in warnings:
         _warn(w)
-
-    files, skipped = [], []
-    kind = "wall seconds"
-    curves = [(n, [r["wall_seconds"] for r in rows if r["estimator"] == n],
-               [r["relmse"] for r in rows if r["estimator"] == n]) for n in names]
-    plot = plots.loglog_plot(curves, kind, "relMSE",
-                             title=f"relMSE against wall time: {Path(args.scene).name}",
-                             hline=(args.target, f"target {plots.format_number(args.target)}"))
-    write_png8(out / "error_vs_time.png", plot)
-    files.append("error_vs_time.png")
-
-    t_equal, pick = compare.equal_time_rows(rows)
-    chosen = [images[(n, pick[n]["budget"])] for n in names]
-    if crop is None:
-        size = min(width, height, max(16, min(width, height) // 3))
-        crop = compare.crop_window(chosen, reference.image, size)
-    x, y, cw, ch = crop
-    factor = max(1, min(8, math.ceil(160 / max(ch, 1))))
-    panels = []
-    for n, im in zip(names, chosen):
-        r = pick[n]
-        panels.append((raster.upscale(to_srgb8(im[y:y + ch, x:x + cw], args.exposure), factor),
-                       [n, f"{r['spp']} spp, {r['wall_seconds']:.3g} s",
-                        f"relMSE {r['relmse']:.3g}"]))
-    ref_label = (f"all, {reference.spp} spp" if reference.source == "rendered"
-                 else Path(reference.path).name)
-    panels.append((raster.upscale(to_srgb8(reference.image[y:y + ch, x:x + cw],
-                                                 args.exposure), factor),
-                   ["reference", ref_label,
-                    "est. relMSE " + (f"{reference.estimated_relmse:.3g}"
-                                      if reference.estimated_relmse is not None else "?")]))
-    write_png8(out / "crops.png", plots.montage(panels))
-    files.append("crops.png")
-
-    first = next(iter(renderers.values()))
-    seeds_by_est = {n: [seeds[(n, b)] for b in budgets] for n in names}
-    record = {
-        "scene": str(args.scene), "width": width, "height": height,
-        "num_lights": len(scene.lights), "device": str(first.device_info),
-        "machine": report.machine(), "options": base.as_dict(),
-        "options_text": _options_text(base), "budget_kind": "seconds" if args.time else "spp",
-        "budgets": budgets, "target": args.target, "seed": args.seed, "seeds": seeds_by_est,
-        "seeds_text": (f"renders {args.seed}..{args.seed + len(seeds) - 1} (estimator-major, "
-                       f"budgets ascending)" + (f", reference {reference.seed}"
-                                                if reference.source == "rendered" else "")),
-        "reference": reference.as_dict(), "rows": rows, "summary": summary,
-        "warnings": warnings, "skipped": skipped,
-        "crops": {"x": x, "y": y, "w": cw, "h": ch, "time": t_equal,
-                  "renders": {n: {"budget": pick[n]["budget"], "seed": pick[n]["seed"]}
-                              for n in names}},
-        "metrics": report.METRIC_TEXT, "eps": 1e-2,
-        "files": files + ["results.json", "results.csv", "report.md"],
-    }
-    from manylights import __version__
-    record["version"] = __version__
-    write_csv(out / "results.csv", rows, report.CSV_COLUMNS)
-    write_text(out / "report.md", report.report_markdown(record))
-    write_json(out / "results.json", record)
+    record = compare_files.make_record(comp, tabs, reference, scene_path=args.scene,
+                                       scene=scene, options=base, target=args.target,
+                                       seed=args.seed, warnings=warnings)
+    record = compare_files.write_comparison(out, comp, tabs, reference, record,
+                                            scene_name=Path(args.scene).name,
+                                            exposure=args.exposure, crop=crop)
     if not args.quiet:
-        print(report.ranked_table_markdown(summary))
+        print(report.ranked_table_markdown(record))
         print(f"wrote {out}/: {', '.join(record['files'])}", file=sys.stderr)
     return 0
 
@@ -319,8 +267,9 @@ def add_commands(subparsers) -> None:
         "variance", help="variance maps: per-pixel variance of the mean, across-runs variance",
         description="Per-pixel variance of the pixel mean (from one render's sum and sum of "
                     "squares), relative variance, and with --runs R the across-runs variance "
-                    "of R independent renders and its ratio to the estimate. Writes "
-                    "variance.exr, variance.png, relvar.png, ratio.png (with runs) and "
+                    "of R independent renders and its ratio to the estimate. The program is "
+                    "built and warmed before the timed runs. Writes variance.exr, "
+                    "variance.png/.pdf, relvar.png/.pdf, ratio.png/.pdf (with runs) and "
                     "variance.json into the output folder.")
     v.add_argument("scene", help="scene file (Mitsuba 3 XML subset)")
     v.add_argument("--estimator", default="uniform", choices=sorted(REGISTRY),
@@ -336,13 +285,18 @@ def add_commands(subparsers) -> None:
 
     c = subparsers.add_parser(
         "compare", help="error against run time of several estimators, against a reference",
-        description="Render each estimator at growing budgets (spp, or wall seconds with "
-                    "--time), measure relMSE, MSE and MARE against a reference, and write "
-                    "results.json, results.csv, error_vs_time.png, crops.png and report.md "
-                    "into the output folder.")
+        description="Build and warm each estimator's program, then render it R times (--runs, "
+                    "independent seeds) at growing budgets (spp, or wall seconds with --time), "
+                    "measure relMSE, MSE, MARE and FLIP against a reference, and write "
+                    "results.json, results.csv, points.csv, report.md, report.html and the "
+                    "figures (PNG and PDF) into the output folder.")
     c.add_argument("scene", help="scene file (Mitsuba 3 XML subset)")
-    c.add_argument("--estimators", required=True, help="comma-separated estimator names "
-                   f"(from {', '.join(sorted(REGISTRY))})")
+    c.add_argument("--estimators", required=True,
+                   help="comma-separated variants, each an estimator name (from "
+                        f"{', '.join(sorted(REGISTRY))}) with optional ':key=value' changes "
+                        "(candidates, source, shadow_rays, integrator, max_depth, rr_depth, "
+                        "mis), e.g. 'tree,ris:candidates=4,ris:candidates=16:source=tree'; "
+                        "each is a curve and a row, named as written")
     c.add_argument("--reference", help="reference EXR with R, G, B channels of the scene's size")
     c.add_argument("--reference-spp", type=int, default=None,
                    help="render the reference with the 'all' estimator at this spp (default "
@@ -352,13 +306,17 @@ def add_commands(subparsers) -> None:
                         f"seconds with --time (default {DEFAULT_TIME_BUDGETS})")
     c.add_argument("--time", action="store_true",
                    help="budgets are wall seconds: render passes until each is spent")
+    c.add_argument("--runs", type=int, default=DEFAULT_RUNS,
+                   help="independent renders per budget, for the 95 %% intervals "
+                        f"(default: {DEFAULT_RUNS})")
     c.add_argument("--target", type=float, default=0.01,
                    help="relMSE whose time to reach is reported (default: 0.01)")
     c.add_argument("--seed", type=int, default=0,
                    help="first seed; every render has its own (default: 0)")
     c.add_argument("--crop", default=None, metavar="X,Y,W,H",
-                   help="crops.png region (default: the window with the largest error)")
-    c.add_argument("--exposure", type=float, default=0.0, help="crops exposure in stops")
+                   help="crops region (default: the window with the largest error)")
+    c.add_argument("--exposure", type=float, default=0.0,
+                   help="crops' and FLIP's exposure in stops")
     c.add_argument("-o", "--output", required=True, help="output folder (created if missing)")
     _add_render_flags(c)
     c.set_defaults(func=cmd_compare)

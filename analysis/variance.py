@@ -9,7 +9,9 @@
   both are right (`ratio_check` states the bound).
 - `relative_variance(mean, var)` = var / (mean^2 + eps), eps = 1e-2: each pixel's
   expected contribution to relMSE (metrics.relmse).
-- `false_colour` (from plots): viridis with a log scale and a colour bar.
+- `render_variance_study`: R renders with warm timings: the program is built and a 1-spp
+  render run through the same pass loop before the first timed run, and both are reported
+  apart (setup_seconds, warmup_seconds).
 """
 
 from __future__ import annotations
@@ -19,11 +21,9 @@ import math
 import numpy as np
 
 from .metrics import EPS
-from .plots import auto_range, false_colour, viridis  # noqa: F401  (part of this API)
 
 __all__ = ["relative_variance", "across_runs_variance", "variance_ratio", "ratio_check",
-           "channel_mean", "false_colour", "viridis", "auto_range", "summary",
-           "render_variance_study"]
+           "channel_mean", "summary", "render_variance_study"]
 
 
 def relative_variance(mean, var, eps: float = EPS) -> np.ndarray:
@@ -120,27 +120,42 @@ def render_variance_study(scene, options, spp: int, runs: int = 1, seed: int = 0
     Renderer and compute the maps. Returns a dict of arrays and numbers: mean, variance,
     relvar (of the first render, seed `seed`); with runs >= 2 also across, estimated (the
     run-averaged estimate), ratio; the first render's RenderResult as 'first', the seeds,
-    summed kernel and wall seconds, and 'summary' (see `summary`)."""
+    the set-up (setup_seconds: building the Renderer, of which compile_seconds; 0 for a
+    given renderer), warmup_seconds (a 1-spp render before the timed ones, its image
+    dropped), the timed runs' kernel and wall seconds (summed, and per run as
+    run_kernel_seconds, run_wall_seconds), and 'summary' (see `summary`)."""
+    import time
+
     from manylights.errors import ManylightsError
-    from manylights.renderer.passes import Renderer
     from manylights.renderer.loop import render
+    from manylights.renderer.passes import Renderer
     if spp < 2:
         raise ManylightsError(f"a variance map needs at least 2 samples per pixel (got {spp})")
     if runs < 1:
         raise ManylightsError(f"--runs must be at least 1 (got {runs})")
     if not (0 <= seed and seed + runs <= 2**32):
         raise ManylightsError("seeds must fit in 32 bits")
+    t0 = time.perf_counter()
     r = renderer or Renderer(scene, options, device)
+    setup = time.perf_counter() - t0 if renderer is None else 0.0
+    t0 = time.perf_counter()
+    render(scene, r.options, spp=1, seed=seed, pass_size=1, renderer=r)
+    warmup = time.perf_counter() - t0
     results = []
     for i in range(runs):
         results.append(render(scene, r.options, spp=spp, seed=seed + i, pass_size=pass_size,
                               renderer=r))
     first = results[0]
+    walls = [float(x.metadata["wall_seconds"]) for x in results]
+    kernels = [float(x.metadata["kernel_seconds"]) for x in results]
     out = {"first": first, "mean": first.mean, "variance": first.variance,
            "relvar": relative_variance(first.mean, first.variance, eps),
            "seeds": [seed + i for i in range(runs)], "runs": runs, "spp": spp,
-           "kernel_seconds": sum(x.metadata["kernel_seconds"] for x in results),
-           "wall_seconds": sum(x.metadata["wall_seconds"] for x in results),
+           "setup_seconds": setup,
+           "compile_seconds": float(r.compile_seconds) if renderer is None else 0.0,
+           "warmup_seconds": warmup,
+           "kernel_seconds": sum(kernels), "wall_seconds": sum(walls),
+           "run_kernel_seconds": kernels, "run_wall_seconds": walls,
            "nonfinite_samples": sum(x.metadata["nonfinite_samples"] for x in results)}
     across = estimated = None
     if runs >= 2:
