@@ -5,22 +5,29 @@
     result = manylights.render(scene, "tree", spp=16)
     result.write("cornell-36.exr")
 
-The face (load, render, Result) is manylights.api, imported on first use
-so that `import manylights` stays cheap; everything else stays importable where it is."""
+The face is imported on first use, so that `import manylights` stays cheap: load, render
+and Result from manylights.api, compare and variance from manylights.api_analysis.
+Everything else stays importable where it is."""
 
 from manylights.errors import ManylightsError, SceneError  # noqa: F401
 from manylights.version import __version__  # noqa: F401
 
-FACE = ("load", "render", "Result")
+# The face: each name and the module that defines it (imported by name below, so that the
+# package's import graph shows the edges: tests/cli/test_layers.py).
+FACE = {"load": "api", "render": "api", "Result": "api",
+        "compare": "api_analysis", "variance": "api_analysis"}
 
 
 def __getattr__(name: str):
-    if name in FACE:
-        from manylights import api
-        value = getattr(api, name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module 'manylights' has no attribute {name!r}")
+    if FACE.get(name) == "api":
+        from manylights import api as module
+    elif FACE.get(name) == "api_analysis":
+        from manylights import api_analysis as module
+    else:
+        raise AttributeError(f"module 'manylights' has no attribute {name!r}")
+    value = getattr(module, name)
+    globals()[name] = value
+    return value
 
 
 def __dir__():

@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 
 import manylights
-from manylights import api
 from manylights.errors import ManylightsError
 from manylights.renderer.output import read_exr
 
@@ -149,11 +148,41 @@ def test_no_submodule_rebinds_the_face():
     names = [m for m in module_files() if not m.endswith("__main__")]
     for name in names:
         importlib.import_module(name)
-    assert "manylights.api" in names
-    for face in manylights.FACE:
-        assert getattr(manylights, face) is getattr(api, face), face
+    assert {"manylights.api", "manylights.api_analysis"} <= set(names)
+    for face, module in manylights.FACE.items():
+        defined = getattr(importlib.import_module(f"manylights.{module}"), face)
+        assert getattr(manylights, face) is defined, face
         assert f"manylights.{face}" not in names, face
     assert callable(manylights.render) and manylights.render.__module__ == "manylights.api"
+    assert callable(manylights.compare) and callable(manylights.variance)
     # The package of the renderer is manylights.renderer; the function stays the function.
     assert importlib.import_module("manylights.renderer") is not manylights.render
-    assert manylights.render is api.render
+    assert manylights.render is importlib.import_module("manylights.api").render
+
+
+def test_compare_returns_its_tables_and_writes_only_when_asked(tmp_path):
+    scene = manylights.load(small_cornell(tmp_path / "s"))
+    c = manylights.compare(scene, "power,tree", budgets=[1, 2], runs=2, reference_spp=8)
+    assert [r["estimator"] for r in c.summary] and {r["estimator"] for r in c.rows} == {
+        "power", "tree"}
+    assert len(c.rows) == 2 * 2 * 2 and len(c.points) == 2 * 2
+    assert all(np.isfinite(r["relmse"]) and r["relmse"] > 0 for r in c.rows)
+    assert c.files is None and c.reference.spp == 8
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s"]      # nothing written
+    assert "power" in c.table() and "tree" in c.table()
+    out = tmp_path / "out"
+    c2 = manylights.compare(scene, ["power"], budgets=[1], runs=1, reference_spp=4, output=out)
+    assert "results.json" in c2.files and (out / "results.json").is_file()
+    with pytest.raises(ManylightsError, match="not both"):
+        manylights.compare(scene, reference=out / "x.exr", reference_spp=4)
+
+
+def test_variance_returns_its_maps(tmp_path):
+    scene = manylights.load(small_cornell(tmp_path / "s"))
+    v = manylights.variance(scene, "power", spp=4, runs=2, seed=3)
+    assert v.mean.shape == v.variance.shape == v.relvar.shape == v.across.shape == (16, 24, 3)
+    assert v.seeds == [3, 4] and np.isfinite(v.summary["expected_relmse"])
+    assert (v.variance >= 0).all() and v.ratio is not None
+    one = manylights.variance(scene, "power", spp=4)
+    assert one.across is None and one.ratio is None
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s"]      # nothing written
