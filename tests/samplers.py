@@ -4,10 +4,15 @@ the same program a render uses plus a small test kernel."""
 import numpy as np
 import pyopencl as cl
 
+from manylights.lights.structures import build_structures
+from manylights.renderer.layout import scene_initialiser
 from manylights.renderer.records import light_records
 from manylights.renderer.program import device_options, render_program_spec
 from manylights.renderer.options import RenderOptions
-from manylights.renderer.passes import light_structures
+from manylights.renderer.scene_params import scene_view
+
+# The scene a light sampler reads; the Scene's other fields are NULL (scene_params.scene_view).
+VIEW = scene_view(["lights", "alias", "tree", "tree_trails", "cdf", "num_lights"])
 
 KERNEL = """
 inline ShadingPoint test_point(global const float *points, int k)
@@ -21,31 +26,14 @@ inline ShadingPoint test_point(global const float *points, int k)
     return sp;
 }
 
-inline Scene test_scene(global const Light *lights, int num_lights, global const AliasEntry *alias,
-                        global const LightTreeNode *tree, global const ulong *trails,
-                        global float *cdf, uint item)
-{
-    Scene s;
-    s.lights = lights;
-    s.num_lights = num_lights;
-    s.alias = alias;
-    s.tree = tree;
-    s.tree_trails = trails;
-    s.cdf = cdf + (size_t)item * (size_t)(CDF_SCRATCH ? num_lights : 0);
-    s.num_triangles = 0;
-    return s;
-}
-
 /* Work-item (k, j): `per_item` samples at point k, sample indices j * per_item + i. */
-kernel void sample_lights(global const Light *lights, int num_lights, global const AliasEntry *alias,
-                          global const LightTreeNode *tree, global const ulong *trails,
-                          global float *cdf, global const float *points, uint items_per_point,
+kernel void sample_lights(@PARAMS@, global const float *points, uint items_per_point,
                           uint per_item, uint seed, global int *chosen, global float *pmf)
 {
     uint g = get_global_id(0);
     int k = g / items_per_point;
     uint j = g % items_per_point;
-    Scene s = test_scene(lights, num_lights, alias, tree, trails, cdf, g);
+    Scene s = @FILL_G@;
     ShadingPoint sp = test_point(points, k);
     for (uint i = 0; i < per_item; ++i) {
         uint idx = j * per_item + i;
@@ -57,16 +45,16 @@ kernel void sample_lights(global const Light *lights, int num_lights, global con
     }
 }
 
-kernel void light_pmfs(global const Light *lights, int num_lights, global const AliasEntry *alias,
-                       global const LightTreeNode *tree, global const ulong *trails,
-                       global const float *points, global float *pmf)
+kernel void light_pmfs(@PARAMS@, global const float *points, global float *pmf)
 {
     int k = get_global_id(0), l = get_global_id(1);
-    Scene s = test_scene(lights, num_lights, alias, tree, trails, 0, 0);
+    Scene s = @FILL_0@;
     ShadingPoint sp = test_point(points, k);
     pmf[k * num_lights + l] = light_sampler_pmf(&s, &sp, l);
 }
-"""
+""".replace("@PARAMS@", VIEW.c_params()).replace(
+    "@FILL_G@", scene_initialiser(VIEW.params, "g")).replace(
+    "@FILL_0@", scene_initialiser(VIEW.params, "0"))
 
 
 class SamplerHarness:
@@ -80,12 +68,14 @@ class SamplerHarness:
         self.cdf_scratch = spec.has("CDF_SCRATCH")
         mf = cl.mem_flags
         ro = mf.READ_ONLY | mf.COPY_HOST_PTR
-        structs = light_structures(scene, spec.structures)
-        dummy = np.zeros(1, np.int32)
-        self.light_buf = cl.Buffer(ctx, ro, hostbuf=light_records(scene.lights))
-        self.struct_bufs = [cl.Buffer(ctx, ro, hostbuf=np.ascontiguousarray(structs.get(n, dummy)))
-                            for n in ("alias", "tree", "tree_trails")]
         self.n = len(scene.lights)
+        dummy = cl.Buffer(ctx, ro, hostbuf=np.zeros(1, np.int32))
+        self.values = {p.name: dummy for p in VIEW.params if p.buffer}
+        self.values["lights"] = cl.Buffer(ctx, ro, hostbuf=light_records(scene.lights))
+        for k, a in build_structures(scene, spec.structures).items():
+            if k in self.values:
+                self.values[k] = cl.Buffer(ctx, ro, hostbuf=np.ascontiguousarray(a))
+        self.values["num_lights"] = self.n
 
     def _points(self, points):
         mf = cl.mem_flags
@@ -105,9 +95,8 @@ class SamplerHarness:
         scratch = cl.Buffer(self.ctx, mf.READ_WRITE,
                             4 * max(1, p * items * self.n if self.cdf_scratch else 1))
         self.program.sample_lights(
-            self.queue, (p * items,), None, self.light_buf, np.int32(self.n), *self.struct_bufs,
-            scratch, self._points(points), np.uint32(items), np.uint32(per_item),
-            np.uint32(seed), bc, bp)
+            self.queue, (p * items,), None, *VIEW.args({**self.values, "cdf": scratch}),
+            self._points(points), np.uint32(items), np.uint32(per_item), np.uint32(seed), bc, bp)
         cl.enqueue_copy(self.queue, chosen, bc)
         cl.enqueue_copy(self.queue, pmf, bp)
         return chosen.reshape(p, -1), pmf.reshape(p, -1)
@@ -117,7 +106,7 @@ class SamplerHarness:
         p = len(points)
         out = np.empty((p, self.n), np.float32)
         buf = cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY, out.nbytes)
-        self.program.light_pmfs(self.queue, (p, self.n), None, self.light_buf, np.int32(self.n),
-                                *self.struct_bufs, self._points(points), buf)
+        self.program.light_pmfs(self.queue, (p, self.n), None, *VIEW.args(self.values),
+                                self._points(points), buf)
         cl.enqueue_copy(self.queue, out, buf)
         return out

@@ -10,43 +10,15 @@
  * item_range[i].x and stop before item_range[i].y, so that one launch serves pixels whose
  * sample counts differ (the later rounds of a refined selective render). */
 
-/* The parameters both kernels share, and the Scene they make of them. */
-#define RENDER_PASS_PARAMS                                                                    \
-    global const TrianglePacket *tri_packets, global const int *tri_material,                \
-    global const int *tri_light, global const WideBVHNode *nodes,                            \
-    global const Material *materials, global const Light *lights,                            \
-    global const AliasEntry *alias, global const LightTreeNode *tree,                        \
-    global const ulong *tree_trails, global float *cdf_scratch,                              \
-    global const TrianglePacket *emitter_packets, global const WideBVHNode *emitter_nodes,   \
-    global const int *emitter_light, int num_triangles, int num_lights,                      \
-    int num_emitter_triangles, global const Camera *camera, global const uint *pixels,       \
-    uint item0, uint num_items, uint num_pixels, uint seed, uint sample0, uint num_samples,  \
-    global const uint2 *item_range
-
-#define RENDER_PASS_SCENE(s, gid)                                                             \
-    Scene s;                                                                                  \
-    s.tri_packets = tri_packets;                                                              \
-    s.tri_material = tri_material;                                                            \
-    s.tri_light = tri_light;                                                                  \
-    s.nodes = nodes;                                                                          \
-    s.materials = materials;                                                                  \
-    s.lights = lights;                                                                        \
-    s.alias = alias;                                                                          \
-    s.tree = tree;                                                                            \
-    s.tree_trails = tree_trails;                                                              \
-    /* Only contribution-cdf uses it: N floats per work-item. */                              \
-    s.cdf = cdf_scratch + (size_t)(gid) * (size_t)(CDF_SCRATCH ? num_lights : 0);            \
-    s.emitter_packets = emitter_packets;                                                      \
-    s.emitter_nodes = emitter_nodes;                                                          \
-    s.emitter_light = emitter_light;                                                          \
-    s.num_emitter_triangles = num_emitter_triangles;                                          \
-    s.num_triangles = num_triangles;                                                          \
-    s.num_lights = num_lights
+/* Their parameters (RENDER_PASS_PARAMS, RENDER_PASS_SUMS_PARAMS), the Scene and SCENE_FILL,
+ * which makes the Scene of those parameters, come from the generated header
+ * (manylights.renderer.scene_params declares them; the host passes arguments by name). */
 
 /* Sample `sample` of pixel (px, py). */
-ALWAYS_INLINE float3 render_sample(const Scene *s, global const Camera *camera, uint seed,
-                                   uint pixel, uint sample, Counters *counters)
+ALWAYS_INLINE float3 render_sample(const Scene *s, uint seed, uint pixel, uint sample,
+                                   Counters *counters)
 {
+    global const Camera *camera = s->camera;
     Rng rng = rng_init(seed, RNG_STREAM_RENDER, pixel, sample);
     float2 jitter = rng_next2(&rng);
     uint px = pixel % (uint)camera->width;
@@ -71,25 +43,18 @@ ALWAYS_INLINE uint2 pass_samples(global const uint2 *item_range, uint i, uint sa
     return (uint2)(first, first < r.y ? min(first + num_samples, r.y) : first);
 }
 
-ALWAYS_INLINE void store_counters(global uint *counters_out, uint i, Counters c)
-{
-    counters_out[COUNTERS_PER_ITEM * i] = c.shadow_rays;
-    counters_out[COUNTERS_PER_ITEM * i + 1] = c.dropped_zero_distance;
-    counters_out[COUNTERS_PER_ITEM * i + 2] = c.dropped_infinite_pdf;
-}
-
-kernel void render_pass(RENDER_PASS_PARAMS, global float *out, global uint *counters_out)
+kernel void render_pass(RENDER_PASS_PARAMS)
 {
     uint gid = get_global_id(0);
     if (gid >= num_items)
         return;
     uint i = item0 + gid;   /* launches may cover a pass's pixels in chunks */
-    RENDER_PASS_SCENE(s, gid);
+    SCENE_FILL(s, gid);
     uint pixel = pixels[i];
-    Counters counters = {0u, 0u, 0u};
+    Counters counters = {0};
     uint2 range = pass_samples(item_range, i, sample0, num_samples);
     for (uint k = 0u; k < range.y - range.x; ++k)
-        vstore3(render_sample(&s, camera, seed, pixel, range.x + k, &counters),
+        vstore3(render_sample(&s, seed, pixel, range.x + k, &counters),
                 (size_t)k * num_pixels + i, out);
     store_counters(counters_out, i, counters);
 }
@@ -101,9 +66,7 @@ kernel void render_pass(RENDER_PASS_PARAMS, global float *out, global uint *coun
  * (the list may be in any order) or, with by_item, by the item's place in the list (a
  * region's own accumulators); nonfinite, by item, the samples of this pass left out because
  * a channel is not finite (as manylights.accumulate). */
-kernel void render_pass_sums(RENDER_PASS_PARAMS, global double *sum, global double *sum_sq,
-                             global ulong *count, global uint *nonfinite,
-                             global uint *counters_out, uint by_item)
+kernel void render_pass_sums(RENDER_PASS_SUMS_PARAMS)
 {
     /* No fused multiply-add: the host's sums square and add in two roundings. */
     #pragma OPENCL FP_CONTRACT OFF
@@ -111,9 +74,9 @@ kernel void render_pass_sums(RENDER_PASS_PARAMS, global double *sum, global doub
     if (gid >= num_items)
         return;
     uint i = item0 + gid;
-    RENDER_PASS_SCENE(s, gid);
+    SCENE_FILL(s, gid);
     uint pixel = pixels[i];
-    Counters counters = {0u, 0u, 0u};
+    Counters counters = {0};
     size_t j = by_item ? i : pixel;
     double s0 = sum[3 * j], s1 = sum[3 * j + 1], s2 = sum[3 * j + 2];
     double q0 = sum_sq[3 * j], q1 = sum_sq[3 * j + 1], q2 = sum_sq[3 * j + 2];
@@ -121,7 +84,7 @@ kernel void render_pass_sums(RENDER_PASS_PARAMS, global double *sum, global doub
     uint bad = 0u;
     uint2 range = pass_samples(item_range, i, sample0, num_samples);
     for (uint k = range.x; k < range.y; ++k) {
-        float3 L = render_sample(&s, camera, seed, pixel, k, &counters);
+        float3 L = render_sample(&s, seed, pixel, k, &counters);
         if (!(isfinite(L.x) && isfinite(L.y) && isfinite(L.z))) {
             ++bad;
             continue;

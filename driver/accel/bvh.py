@@ -37,6 +37,9 @@ assert BVH_NODE_DTYPE.itemsize == 32
 MAX_LEAF_CAP = 16     # a node with more triangles is always split, even if SAH prefers a leaf
 STACK_SIZE = 64       # the kernel's fixed traversal stack; the tree's depth must stay below it
 _DEPTH_LIMIT = STACK_SIZE - 1   # leaves are kept at depth <= _DEPTH_LIMIT - 1 (see _build)
+# Host bytes the build peaks at per triangle, its level-by-level arrays (tracemalloc on 10^4 ..
+# 10^5 random triangles, rounded up): manylights.renderer.memory's estimate.
+BUILD_PEAK_BYTES_PER_TRIANGLE = 1000
 _SEG_CHUNK = 1 << 15  # nodes binned together at most (bounds the (node, axis, bin) arrays)
 _TRI_CHUNK = 1 << 20  # triangles binned together, soft limit (one big node may exceed it)
 

@@ -57,6 +57,20 @@ MAX_LEAF_PACKETS = 1 << WIDE_LEAF_PACKET_BITS   # the leaf encoding's bits of pa
 # one at most STACK_SIZE / 2, and 3 entries a level + 1.
 assert WIDE_STACK_SIZE == 3 * (STACK_SIZE // 2) + 1
 
+# For memory estimates (tracemalloc and buffer sizes on 10^4 .. 10^5 random triangles, rounded
+# up): packet slots a triangle (leaves of up to four triangles are padded to whole packets)
+# and wide nodes a triangle.
+SLOTS_PER_TRIANGLE = 1.34
+NODES_PER_TRIANGLE = 0.18
+
+
+def estimated_slots(num_triangles: int) -> int:
+    return int(SLOTS_PER_TRIANGLE * num_triangles)
+
+
+def estimated_nodes(num_triangles: int) -> int:
+    return int(NODES_PER_TRIANGLE * max(num_triangles, 1) + 1)
+
 
 @dataclass
 class WideBVH:

@@ -13,6 +13,7 @@
 - `scene_typedef`, `scene_fill`: the device `Scene` (a struct of pointers into the buffers)
   and its initialiser from same-named parameters; the fields a view does not set are zero
   (NULL pointers, zero counts).
+- `Counter`: a per-work-item count the render kernels write (struct Counters).
 - `LightStructure`: a light structure built on the host (its buffers, builder and memory).
 """
 
@@ -224,9 +225,7 @@ class Signature:
         lines = []
         for i, p in enumerate(self.params):
             decl = p.c_decl() + ("," if i + 1 < len(self.params) else "")
-            text = f"    {decl:<{width}}"
-            if p.comment:
-                text += f" /* {p.comment} */"
+            text = f"    {decl:<{width}} /* {p.comment} */" if p.comment else f"    {decl}"
             lines.append(text)
         return f"#define {self.macro} \\\n" + " \\\n".join(lines)
 
@@ -265,6 +264,31 @@ def scene_fill_macro(macro: str, params: Iterable[Param], doc: str) -> str:
     """`#define MACRO(s, item) Scene s = {...}` (scene_initialiser) as one macro."""
     init = scene_initialiser(params, "(item)").replace("\n", " \\\n")
     return f"{_comment(doc)}\n#define {macro}(s, item) Scene s = {init}"
+
+
+# ---------------------------------------------------------------------------------------------
+# Counters
+
+@dataclass(frozen=True)
+class Counter:
+    name: str
+    comment: str
+
+
+def counters_c(counters: Iterable[Counter], doc: str) -> str:
+    """struct Counters (one uint each), COUNTERS_PER_ITEM, and store_counters, which writes a
+    work-item's counters to its COUNTERS_PER_ITEM slots of a buffer, in declaration order."""
+    counters = tuple(counters)
+    decls = [(f"    uint {c.name};", c.comment) for c in counters]
+    width = max(len(d) for d, _ in decls) + 1
+    body = "\n".join(f"{d:<{width}} /* {c} */" for d, c in decls)
+    stores = "\n".join(
+        f"    out[COUNTERS_PER_ITEM * i{f' + {k}' if k else ''}] = c.{c.name};"
+        for k, c in enumerate(counters))
+    return (f"{_comment(doc)}\ntypedef struct {{\n{body}\n}} Counters;\n\n"
+            f"#define COUNTERS_PER_ITEM {len(counters)}\n\n"
+            f"ALWAYS_INLINE void store_counters(global uint *out, uint i, Counters c)\n"
+            f"{{\n{stores}\n}}")
 
 
 # ---------------------------------------------------------------------------------------------

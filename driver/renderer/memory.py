@@ -1,19 +1,14 @@
 """How much memory a scene and a pass need, checked against the host and the device before
 allocating, and the device's out-of-memory errors turned into one-line ManylightsErrors.
 
-Byte counts per triangle and per light (measured with tracemalloc on 10^4 .. 10^5 random
-triangles / lights, numpy 2, rounded up):
-
-- device: triangles in packets of four (manylights.accel.wide_bvh), about 1.33 slots a triangle
-  (leaves of up to four triangles are padded to whole packets), a slot 36 B of float32
-  vertices + 4 B material + 4 B light; wide BVH nodes 128 B, about 0.175 per triangle; the
-  direct integrator's emitter BVH, the same again for the (at most two) triangles of each
-  area light; lights 80 B (LIGHT_DTYPE); alias table 16 B a light;
-  light tree 48 B x (2N - 1) nodes + 8 B trail a light.
-- host: the scene's float64 triangles (72 B) + material and light indices (8 B); the BVH
-  build peaks at about 1000 B a triangle (its level-by-level arrays), the upload makes a
-  float64 and a float32 reordered copy (108 B); the lights are 100 B each on the host, the
-  light tree build peaks at about 780 B a light, the alias build at about 120 B.
+Device bytes are summed over the declared buffers: the scene's (scene_params.SCENE_BUFFERS)
+and those of the light structures a render builds (lights.structures), each buffer's element
+count for T triangles and N lights (Param.count) times its element's size. Host bytes
+(measured with tracemalloc on 10^4 .. 10^5 random triangles / lights, numpy 2, rounded up):
+the scene's float64 triangles (72 B) + material and light indices (8 B); the BVH build peaks
+at about 1000 B a triangle (accel.bvh.BUILD_PEAK_BYTES_PER_TRIANGLE), the upload makes a
+float64 and a float32 reordered copy (108 B); the lights are 100 B each on the host; each
+light structure's build peaks at its declared host_peak_bytes.
 """
 
 from __future__ import annotations
@@ -21,28 +16,18 @@ from __future__ import annotations
 import os
 from contextlib import contextmanager
 
+from manylights.accel.bvh import BUILD_PEAK_BYTES_PER_TRIANGLE
 from manylights.errors import ManylightsError, SceneError
+from manylights.lights.structures import get as get_structure
+from manylights.renderer.scene_params import SCENE_BUFFERS
 
 GiB = float(1 << 30)
 
-# Device bytes.
-SLOTS_PER_TRIANGLE = 1.34
-DEVICE_SLOT_BYTES = 36 + 4 + 4
-DEVICE_TRIANGLE_BYTES = SLOTS_PER_TRIANGLE * DEVICE_SLOT_BYTES
-BVH_NODES_PER_TRIANGLE = 0.18
-BVH_NODE_BYTES = 128
-EMITTER_TRIANGLES_PER_LIGHT = 2
-LIGHT_BYTES = 80
-ALIAS_BYTES_PER_LIGHT = 16
-TREE_NODE_BYTES = 48
-TREE_TRAIL_BYTES = 8
 # Host bytes.
 HOST_TRIANGLE_BYTES = 72 + 8           # scene.triangles float64 + tri_material + tri_light
-HOST_BVH_BUILD_PEAK_PER_TRIANGLE = 1000
+HOST_BVH_BUILD_PEAK_PER_TRIANGLE = BUILD_PEAK_BYTES_PER_TRIANGLE
 HOST_UPLOAD_COPY_PER_TRIANGLE = 72 + 36
 HOST_LIGHT_BYTES = 4 + 4 * 24          # type + p, e1, e2, emission (float64)
-HOST_TREE_BUILD_PEAK_PER_LIGHT = 300   # benchmarks/light_memory.py: 261 B at 10^6
-HOST_ALIAS_BUILD_PEAK_PER_LIGHT = 120
 # Loading meshes (tracemalloc peaks of meshes.load_*, per declared element / file byte).
 PLY_BYTES_PER_VERTEX = 48              # the x, y, z columns and their float64 stack
 PLY_BYTES_PER_FACE = 112               # fan triangulation and the (T, 3, 3) float64 result
@@ -78,27 +63,18 @@ def host_memory_bytes() -> int | None:
 def estimate_scene_bytes(num_triangles: int, num_lights: int,
                          structures=("alias", "tree")) -> dict:
     """Bytes a scene needs: {'device': total of its buffers, 'device_largest': its largest
-    single buffer, 'host': peak on the host while building and uploading, and the parts}."""
+    single buffer, 'host': peak on the host while building and uploading, and the parts:
+    'device_parts', the scene's buffers by name and each structure's total}."""
     t, n = int(num_triangles), int(num_lights)
-    structures = set(structures or ())
-    dev = {
-        "triangles": int(DEVICE_TRIANGLE_BYTES * t),
-        "bvh": int(BVH_NODES_PER_TRIANGLE * max(t, 1) + 1) * BVH_NODE_BYTES,
-        "lights": LIGHT_BYTES * max(n, 1),
-    }
-    if "emitters" in structures:
-        e = EMITTER_TRIANGLES_PER_LIGHT * n
-        dev["emitters"] = (int(DEVICE_TRIANGLE_BYTES * e)
-                           + int(BVH_NODES_PER_TRIANGLE * max(e, 1) + 1) * BVH_NODE_BYTES)
+    dev = {p.name: p.estimate_bytes(t, n) for p in SCENE_BUFFERS if p.count is not None}
+    largest = max(dev.values())
     host_build = HOST_BVH_BUILD_PEAK_PER_TRIANGLE * t + HOST_UPLOAD_COPY_PER_TRIANGLE * t
-    if "alias" in structures:
-        dev["alias"] = ALIAS_BYTES_PER_LIGHT * max(n, 1)
-        host_build = max(host_build, HOST_ALIAS_BUILD_PEAK_PER_LIGHT * n)
-    if "tree" in structures:
-        dev["tree"] = TREE_NODE_BYTES * max(2 * n - 1, 1) + TREE_TRAIL_BYTES * max(n, 1)
-        host_build = max(host_build, HOST_TREE_BUILD_PEAK_PER_LIGHT * n)
-    largest = max(int(36 * SLOTS_PER_TRIANGLE * t), dev["bvh"], dev["lights"], dev.get("alias", 0),
-                  TREE_NODE_BYTES * max(2 * n - 1, 1) if "tree" in structures else 0)
+    for name in dict.fromkeys(structures or ()):
+        s = get_structure(name)
+        parts = s.device_bytes(t, n)
+        dev[name] = sum(parts.values())
+        largest = max(largest, *parts.values())
+        host_build = max(host_build, s.host_peak_bytes(t, n))
     host = HOST_TRIANGLE_BYTES * t + HOST_LIGHT_BYTES * n + host_build
     return {"device": sum(dev.values()), "device_largest": largest, "host": host,
             "device_parts": dev}

@@ -10,9 +10,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from manylights.lights import registry as est
+from manylights.lights.structures import LIGHT_STRUCTURES, build_structures
 from manylights.renderer.accumulate import Accumulator
-from manylights.lights.alias import build_alias_table
-from manylights.renderer.records import camera_record, light_power, light_records, material_records
+from manylights.renderer.records import camera_record, light_records, material_records
+from manylights.renderer.scene_params import (COUNTERS as COUNTER_DECLS, RENDER_PASS,
+                                              RENDER_PASS_SUMS, SCENE_PARAMS, scene_scalars)
 from manylights.accel.bvh import build_bvh
 from manylights.renderer.device import get_context
 from manylights.errors import ManylightsError
@@ -28,12 +30,13 @@ LOCAL_SIZE = 64
 SAMPLES_PER_PASS = 1 << 20
 
 
-# Buffers of the structures a program may read (placeholders where it does not), by name.
-STRUCTURE_BUFFERS = ("alias", "tree", "tree_trails", "emitter_packets", "emitter_nodes",
-                     "emitter_light")
+# Buffers of the light structures a program may read (placeholders where it does not).
+STRUCTURE_BUFFERS = tuple(p.name for s in LIGHT_STRUCTURES.values() for p in s.buffers)
 
-# Per work-item counters the kernel writes (cl/types.cl, struct Counters), in order.
-COUNTERS = ("shadow_rays", "dropped_zero_distance", "dropped_infinite_pdf")
+# Per work-item counters the kernels write (scene_params.COUNTERS, struct Counters), in order;
+# those named dropped_* count light samples dropped.
+COUNTERS = tuple(c.name for c in COUNTER_DECLS)
+DROPPED_COUNTERS = tuple(n for n in COUNTERS if n.startswith("dropped_"))
 
 
 @dataclass
@@ -43,6 +46,8 @@ class PassResult:
     kernel_seconds: float
     # Light samples dropped (contributing 0) because their density is undefined or overflows.
     dropped: dict = field(default_factory=dict)
+    # Every counter's total (COUNTERS), shadow_rays and the dropped ones included.
+    counters: dict = field(default_factory=dict)
 
 
 # Pixel lists and sample ranges whose device copies a renderer keeps (more than a plan has
@@ -50,24 +55,6 @@ class PassResult:
 PIXEL_BUFFERS_KEPT = 16
 # Scratch memory one pass may use for contribution-cdf's per-work-item CDFs.
 CDF_SCRATCH_BYTES = 256 << 20
-
-
-def light_structures(scene: Scene, names, bvh=None) -> dict[str, np.ndarray]:
-    """The host-built light structures the program reads (float64 builds, float32 records)."""
-    out = {}
-    if "alias" in names:
-        out["alias"] = build_alias_table(light_power(scene.lights))
-    if "emitters" in names:
-        from manylights.accel.wide_bvh import build_emitter_bvh
-        wide, light = build_emitter_bvh(scene.triangles, scene.tri_light,
-                                        build_bvh(scene.triangles) if bvh is None else bvh)
-        out["emitter_packets"], out["emitter_nodes"], out["emitter_light"] = (
-            wide.packets, wide.nodes, light)
-    if "tree" in names:
-        from manylights.lights.tree import build_light_tree
-        tree = build_light_tree(scene.lights)
-        out["tree"], out["tree_trails"] = tree.nodes, tree.trails
-    return out
 
 
 def shadow_rays_per_sample(scene: Scene, options: RenderOptions) -> int:
@@ -132,6 +119,8 @@ class DeviceScene:
         self.structure_seconds = {}
         self._built = set()
         self._renderers: dict = {}
+        unknown = set(self.buffers) - {p.name for p in SCENE_PARAMS}
+        assert not unknown, f"buffers that are no scene parameter: {sorted(unknown)}"
 
     def renderer(self, options: "RenderOptions") -> "Renderer":
         """The Renderer of `options` on this scene, made on first use and kept: the regions
@@ -144,24 +133,24 @@ class DeviceScene:
         return r
 
     def structure(self, name: str):
-        """The buffer of light structure `name` ('alias', 'tree', 'tree_trails'), built on
-        first use; a placeholder when no estimator of this scene needs it."""
+        """The device buffer `name` of a light structure (STRUCTURE_BUFFERS), once built; a
+        placeholder when no estimator of this scene has needed it."""
         if name not in self.buffers:
             return self._dummy
         return self.buffers[name]
 
     def ensure_structures(self, names) -> None:
-        missing = [n for n in names if n not in self.buffers and n not in self._built]
+        """Build and upload the light structures `names` (LIGHT_STRUCTURES) not built yet."""
+        missing = [n for n in dict.fromkeys(names) if n not in self._built]
         if not missing:
             return
         check_scene_fits(self.scene.num_triangles, len(self.scene.lights),
-                         [n for n in ("alias", "tree", "emitters")
-                          if n in missing or n in self.buffers or n in self._built],
+                         [n for n in LIGHT_STRUCTURES if n in missing or n in self._built],
                          self.ctx)
-        t0 = time.perf_counter()
-        for k, a in light_structures(self.scene, missing, self.bvh).items():
-            self.buffers[k] = _upload(self.ctx, a)
         for n in missing:
+            t0 = time.perf_counter()
+            for k, a in build_structures(self.scene, [n], self.bvh).items():
+                self.buffers[k] = _upload(self.ctx, a)
             self._built.add(n)
             self.structure_seconds[n] = time.perf_counter() - t0
 
@@ -187,7 +176,8 @@ class Renderer:
         self.buffers = dict(ds.buffers)
         for name in STRUCTURE_BUFFERS:
             self.buffers[name] = ds.structure(name)
-        self.num_emitter_triangles = int((np.asarray(scene.tri_light) >= 0).sum())
+        self.scalars = scene_scalars(scene)
+        self.num_emitter_triangles = self.scalars["num_emitter_triangles"]
         self.width = scene.sensor.width
         self.height = scene.sensor.height
         self.num_pixels = self.width * self.height
@@ -199,11 +189,11 @@ class Renderer:
             per_item = 4 * n_lights
             self.max_items = max(LOCAL_SIZE, (CDF_SCRATCH_BYTES // per_item) // LOCAL_SIZE * LOCAL_SIZE)
             with device_memory_errors("allocating contribution-cdf's scratch"):
-                self.buffers["cdf_scratch"] = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE,
-                                                        self.max_items * per_item)
+                self.buffers["cdf"] = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE,
+                                                self.max_items * per_item)
         else:
             self.max_items = 1 << 30
-            self.buffers["cdf_scratch"] = ds.structure("none")
+            self.buffers["cdf"] = ds.structure("none")
 
         t0 = time.perf_counter()
         self.program = build(self.ctx, self.spec)
@@ -253,15 +243,18 @@ class Renderer:
             raise ValueError(f"ranges must be (pixels, 2), got {ranges.shape}")
         return self._device_copy(ranges)
 
-    def _scene_args(self, pix_buf, item0, items, n, seed, sample0, count, ranges_buf=None):
-        b = self.buffers
-        return (b["tri_packets"], b["tri_material"], b["tri_light"], b["nodes"], b["materials"],
-                b["lights"], b["alias"], b["tree"], b["tree_trails"], b["cdf_scratch"],
-                b["emitter_packets"], b["emitter_nodes"], b["emitter_light"],
-                np.int32(self.scene.num_triangles), np.int32(len(self.scene.lights)),
-                np.int32(self.num_emitter_triangles),
-                b["camera"], pix_buf, np.uint32(item0), np.uint32(items), np.uint32(n),
-                np.uint32(seed), np.uint32(sample0), np.uint32(count), ranges_buf)
+    def _args(self, signature, pass_values: dict, item0: int, items: int, outputs: dict
+              ) -> tuple:
+        """The arguments of `signature` (scene_params.RENDER_PASS or RENDER_PASS_SUMS) by
+        name: the renderer's buffers and scalars, the pass's values (_pass_values), this
+        launch's items and the kernel's `outputs`."""
+        return signature.args({**self.buffers, **self.scalars, **pass_values, "item0": item0,
+                               "num_items": items, **outputs})
+
+    @staticmethod
+    def _pass_values(pix_buf, n, seed, sample0, count, ranges_buf) -> dict:
+        return {"pixels": pix_buf, "num_pixels": n, "seed": seed, "sample0": sample0,
+                "num_samples": count, "item_range": ranges_buf}
 
     def _check_pass(self, seed, sample0, count):
         if count < 1:
@@ -303,8 +296,10 @@ class Renderer:
             out_buf = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE | cl.mem_flags.COPY_HOST_PTR,
                                 hostbuf=out)
         counters_buf = cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY, counters.nbytes)
-        events = self._launch(self.kernel, n, lambda item0, items: self._scene_args(
-            pix_buf, item0, items, n, seed, sample0, count, ranges_buf) + (out_buf, counters_buf))
+        values = self._pass_values(pix_buf, n, seed, sample0, count, ranges_buf)
+        outputs = {"out": out_buf, "counters_out": counters_buf}
+        events = self._launch(self.kernel, n, lambda item0, items: self._args(
+            RENDER_PASS, values, item0, items, outputs))
         cl.enqueue_copy(self.queue, out, out_buf, wait_for=events)
         return self._pass_result(events, counters, counters_buf, out)
 
@@ -324,9 +319,12 @@ class Renderer:
         counters = np.empty((n, len(COUNTERS)), np.uint32)
         nonfinite = np.empty(n, np.uint32)
         counters_buf = cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY, counters.nbytes)
-        events = self._launch(self.sums_kernel, n, lambda item0, items: self._scene_args(
-            pix_buf, item0, items, n, seed, sample0, count, ranges_buf) + (
-            sums.sum, sums.sum_sq, sums.count, sums.nonfinite, counters_buf, np.uint32(by_item)))
+        values = self._pass_values(pix_buf, n, seed, sample0, count, ranges_buf)
+        outputs = {"sum": sums.sum, "sum_sq": sums.sum_sq, "count": sums.count,
+                   "nonfinite": sums.nonfinite, "counters_out": counters_buf,
+                   "by_item": int(by_item)}
+        events = self._launch(self.sums_kernel, n, lambda item0, items: self._args(
+            RENDER_PASS_SUMS, values, item0, items, outputs))
         cl.enqueue_copy(self.queue, nonfinite, sums.nonfinite, wait_for=events)
         res = self._pass_result(events, counters, counters_buf, np.zeros((0, n, 3), np.float32))
         sums.acc.nonfinite += int(nonfinite.sum(dtype=np.int64))
@@ -338,9 +336,9 @@ class Renderer:
         cl.enqueue_copy(self.queue, counters, counters_buf, wait_for=events)
         self.queue.finish()
         kernel_seconds = sum((ev.profile.end - ev.profile.start) * 1e-9 for ev in events)
-        totals = counters.sum(axis=0, dtype=np.int64)
-        return PassResult(samples, int(totals[0]), kernel_seconds,
-                          {name: int(v) for name, v in zip(COUNTERS[1:], totals[1:])})
+        totals = dict(zip(COUNTERS, (int(v) for v in counters.sum(axis=0, dtype=np.int64))))
+        return PassResult(samples, totals["shadow_rays"], kernel_seconds,
+                          {k: totals[k] for k in DROPPED_COUNTERS}, totals)
 
 
 def pass_counts(ranges: np.ndarray, sample0: int, count: int) -> np.ndarray:
