@@ -60,14 +60,10 @@ CDF_SCRATCH_BYTES = 256 << 20
 def shadow_rays_per_sample(scene: Scene, options: RenderOptions) -> int:
     """Roughly the shadow rays (or work of the same cost) per camera sample, for sizing
     passes."""
-    e = est.get(options.estimator)
-    n = max(len(scene.lights), 1)
-    per_vertex = options.shadow_rays * (n if e.name == "all" else 1)
-    cost = {"contribution": n // 8, "contribution-cdf": n // 8,
-            "ris": options.candidates // 4}.get(e.name, 0)
+    per_vertex = est.get(options.estimator).relative_cost(max(len(scene.lights), 1), options)
     integrator, _ = resolve_integrator(scene, options)
     depth = 1 if integrator == "direct" else 3
-    return max(1, (per_vertex + cost) * depth)
+    return max(1, per_vertex * depth)
 
 
 def default_pass_size(scene: Scene, options: RenderOptions | str,

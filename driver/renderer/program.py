@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import os
 import re
 from dataclasses import dataclass
 from importlib import resources
@@ -32,7 +33,11 @@ COMMON_HEAD = ["types.cl", "rng.cl", "accel/geometry.cl", "accel/bvh.cl", "rende
 @functools.lru_cache(maxsize=None)
 def cl_source(name: str) -> str:
     """The text of cl/<name>, read from the installed package (editable or wheel alike),
-    once per process: every program's cache key hashes its whole source."""
+    once per process: every program's cache key hashes its whole source. An absolute path
+    names a file outside the package (an estimator registered with its own source)."""
+    if os.path.isabs(name):
+        with open(name, encoding="utf-8") as f:
+            return f.read()
     return resources.files("manylights.cl").joinpath(name).read_text(encoding="utf-8")
 
 
@@ -94,22 +99,12 @@ def render_program_spec(scene: Scene, options: RenderOptions | str) -> ProgramSp
         options = RenderOptions(estimator=options)
     options.validate()
     e = est.get(options.estimator)
+    parts = e.program_parts(options)      # every estimator-dependent choice is its row's
     notes = []
-    files = list(COMMON_HEAD)
-    structures = list(e.structures)
+    files = list(COMMON_HEAD) + list(parts.files)
+    structures = list(parts.structures)
     defines = sorted(LIGHT_DEFINES[t] for t in scene.lights.present_types())
-    defines.append(est.define_name(e.name))
-    if e.name == "ris":
-        source = est.get(options.ris_source)
-        files += list(source.includes) + [source.source]
-        structures += source.structures
-        defines += ["ESTIMATOR_SELECTS_ONE", f"RIS_CANDIDATES={options.candidates}",
-                    "RIS_SOURCE_" + options.ris_source.upper()]
-    if e.selects_one:
-        defines.append("ESTIMATOR_SELECTS_ONE")
-    files += list(e.includes) + [e.source]
-    if e.selects_one:
-        files.append("lights/select_one.cl")
+    defines += parts.defines
     integrator, max_depth = resolve_integrator(scene, options)
     files += [f"integrators/{integrator}.cl", "renderer/render_pass.cl"]
     defines.append("INTEGRATOR_" + integrator.upper())
@@ -126,8 +121,6 @@ def render_program_spec(scene: Scene, options: RenderOptions | str) -> ProgramSp
             structures.append("emitters")
     if options.shadow_rays != 1:
         defines.append(f"SHADOW_RAYS={options.shadow_rays}")
-    if e.name == "contribution-cdf":
-        defines.append("CDF_SCRATCH=1")
     if scene.hide_emitters:
         defines.append("HIDE_EMITTERS")
     return ProgramSpec(tuple(files), tuple(defines), tuple(dict.fromkeys(structures)),
