@@ -181,8 +181,11 @@ class Param:
         if self.buffer:
             return value
         t = C_SCALARS[self.element][1]
-        v = t(value)
-        if v != value:
+        try:
+            v = t(value)
+        except OverflowError:
+            v = None
+        if v is None or v != value:
             raise ValueError(f"kernel parameter {self.name}={value!r} does not fit {self.c_type}")
         return v
 
