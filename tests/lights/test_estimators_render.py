@@ -1,18 +1,33 @@
-"""Every estimator renders the same image as `all` (unbiased), under Sidak-corrected per-tile
-Z-tests and a whole-image Z-test, with variances from the variance channels; on cornell-36
-and on a generated 1,000-light scene. `path` with max_depth 2 is `direct`; MIS on and off
-agree."""
+"""Every estimator renders the same image as `all` (unbiased), on cornell-36 and on a
+generated 1,000-light scene, under per-tile Z-tests and a whole-image Z-test per channel
+(image_agreement.py: one family at level 0.01, tile variances pooled over neighbouring tiles,
+as heavy-tailed samples make a tile's own variance estimate too small exactly where its mean
+is). `path` with max_depth 2 is `direct`; MIS on and off agree.
+
+Emitters are hidden from the camera: a pixel that sees part of a light is estimator-
+independent noise (cornell-36 at 64 spp: 1.4 % relative standard error of the whole image,
+`all` and `uniform` alike), which buried biases of a few percent. Each estimator gets the
+samples that bring the whole image's relative standard error (with the reference's) under a
+bound the test asserts, so it keeps the power it states:
+
+- cornell-36, 64 x 64: under 0.22 %, so a 1 % bias of the image is detected with probability
+  0.9 (whole-image critical |z| 3.14, plus 1.28 for the power);
+- many-1000, 48 x 36: under 0.65 %, so a 3 % bias is.
+
+The tile test is for local errors: the median tile's relative standard error is stated below
+each scene's spp table, and with it the local bias a tile detects with probability 0.9."""
 
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from manylights.analysis.stats import normal_sf, sidak_alpha, tile_z_test
 from manylights.renderer.options import RenderOptions
 from manylights.renderer.passes import DeviceScene, Renderer
 from manylights.renderer.loop import render
 from manylights.scene.mitsuba_xml import load_scene
+
+from image_agreement import compare
 
 ROOT = Path(__file__).resolve().parents[2]
 ALPHA = 0.01
@@ -24,15 +39,16 @@ def reduced(path, width, height):
     return scene
 
 
-def assert_same_expectation(a, b, tile=8):
-    res = tile_z_test(a.mean, a.variance, b.mean, b.variance, tile=tile, alpha=ALPHA)
-    assert res.passed, f"{res.failures}/{res.num_tests} tiles differ, worst |z| {res.worst():.2f}"
-    n = a.mean.shape[0] * a.mean.shape[1]
-    z = (a.mean.mean((0, 1)) - b.mean.mean((0, 1))) / np.sqrt(
-        (a.variance.sum((0, 1)) + b.variance.sum((0, 1))) / n**2)
-    assert np.all(2 * normal_sf(np.abs(z)) > sidak_alpha(ALPHA, 3)), z
+def assert_same_expectation(a, b, tile=8, max_rel_se=None):
+    """a and b (render results) have the same expectation; with max_rel_se, the comparison
+    also has the power it claims: the whole image's relative standard error is below it."""
+    res = compare(a.mean, a.variance, b.mean, b.variance, tile=tile, alpha=ALPHA)
+    assert res.passed, str(res)
+    if max_rel_se is not None:
+        assert res.rel_se.max() <= max_rel_se, str(res)
     for r in (a, b):
         assert r.metadata["nonfinite_samples"] == 0
+    return res
 
 
 ESTIMATORS = [RenderOptions(estimator=e) for e in
@@ -41,10 +57,24 @@ ESTIMATORS += [RenderOptions(estimator="ris", ris_source="power", candidates=8),
                RenderOptions(estimator="ris", ris_source="tree", candidates=4)]
 NAMES = [f"{o.estimator}-{o.ris_source}" if o.estimator == "ris" else o.estimator for o in ESTIMATORS]
 
+# Samples per pixel for a whole-image relative standard error under the bound (measured at
+# seed 7; the reference's included): cornell-36 under 0.22 %.
+# Median tile relative standard error (8 x 8 tiles): 1.3 % for uniform, under 1 % for the
+# rest: a tile detects a local bias of ~7 % (critical |z| 4.2 + 1.28).
+CORNELL_SPP = {"uniform": 1024, "power": 512, "contribution": 32, "contribution-cdf": 32,
+               "tree": 128, "ris-power": 128, "ris-tree": 64}
+CORNELL_MAX_REL_SE = 0.0022
+# many-1000 under 0.65 %. Median tile relative standard error (6 x 6 tiles): 3 % for uniform
+# and power: a tile detects a local bias of ~16 %.
+MANY_SPP = {"uniform": 2048, "power": 512, "contribution": 16, "contribution-cdf": 16,
+            "tree": 64, "ris-power": 128, "ris-tree": 128}
+MANY_MAX_REL_SE = 0.0065
+
 
 def _setup(name, width, height, reference_spp):
-    """A reduced scene on the device and its `all` reference (seed 1000)."""
+    """A reduced scene, emitters hidden, on the device, and its `all` reference (seed 1000)."""
     scene = reduced(ROOT / "scenes" / name, width, height)
+    scene.hide_emitters = True
     ds = DeviceScene(scene)
     ref = render(scene, spp=reference_spp, seed=1000,
                  renderer=Renderer(scene, RenderOptions("all"), device_scene=ds))
@@ -53,13 +83,13 @@ def _setup(name, width, height, reference_spp):
 
 @pytest.fixture(scope="module")
 def cornell():
-    return _setup("cornell-36.xml", 64, 64, 32)
+    return _setup("cornell-36.xml", 64, 64, 64)     # relative standard error 0.05 %
 
 
 @pytest.fixture(scope="module")
 def many():
-    # 32 spp: every estimator is compared with this one reference, so its own fluctuation
-    # moves all their whole-image z-scores together (at 8 spp it put them all at +1.5..+3).
+    # Every estimator is compared with this one reference, so its own fluctuation moves all
+    # their whole-image z-scores together: 32 spp of `all` gives 0.12 %.
     return _setup("many-1000.xml", 48, 36, 32)
 
 
@@ -70,14 +100,17 @@ def _render(setup, options, spp, seed):
 
 @pytest.mark.parametrize("options", ESTIMATORS, ids=NAMES)
 def test_agrees_with_all_on_cornell_36(cornell, options):
-    assert_same_expectation(_render(cornell, options, 64, 7), cornell[2])
+    name = NAMES[ESTIMATORS.index(options)]
+    assert_same_expectation(_render(cornell, options, CORNELL_SPP[name], 7), cornell[2],
+                            max_rel_se=CORNELL_MAX_REL_SE)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("options", ESTIMATORS, ids=NAMES)
 def test_agrees_with_all_on_1000_lights(many, options):
-    spp = 16 if options.estimator.startswith("contribution") else 64
-    assert_same_expectation(_render(many, options, spp, 7), many[2], tile=6)
+    name = NAMES[ESTIMATORS.index(options)]
+    assert_same_expectation(_render(many, options, MANY_SPP[name], 7), many[2], tile=6,
+                            max_rel_se=MANY_MAX_REL_SE)
 
 
 @pytest.mark.parametrize("estimator", ["power", "tree"])
