@@ -10,8 +10,9 @@ most lights near a point are behind a wall. For each scene:
 
 - K shading points: camera rays through uniformly random film positions (fixed seed), traced
   with the renderer's own closest-hit traversal (cl/accel/trace_rays.cl); hits on a light's
-  surface, and on the back of a one-sided material (which the renderer does not shade), are
-  passed over until K points are found;
+  surface, on the back of a one-sided material (which the renderer does not shade) and on a
+  black material (the boxes around many-1000's enclosed lights: every estimate there is 0,
+  and `contribution` chooses no light) are passed over until K points are found;
 - the exact pmf of every light at every point, from each estimator's `light_sampler_pmf` in
   the render's own program (tests/samplers.py's SamplerHarness);
 - every (point, light) pair classified:
@@ -80,7 +81,8 @@ def _camera_directions(scene, n: int, rng) -> np.ndarray:
 
 def shading_points(scene, tracer: PoclTracer, k: int, seed: int) -> np.ndarray:
     """(k, 9) points (position, normal facing the camera, albedo) that camera rays hit and
-    the renderer shades: not a light's surface, not the back of a one-sided material."""
+    whose light the renderer estimates: not a light's surface, not the back of a one-sided
+    material, not a material that reflects nothing (where every estimate is 0)."""
     cam = camera_record(scene.sensor)[0]
     origin = cam["origin"].astype(np.float64)
     rng = np.random.default_rng(seed)
@@ -102,7 +104,8 @@ def shading_points(scene, tracer: PoclTracer, k: int, seed: int) -> np.ndarray:
         mat = scene.tri_material[tri]
         facing = (n * d).sum(axis=1) < 0
         n = np.where((twosided[mat] & ~facing)[:, None], -n, n)
-        keep = (scene.tri_light[tri] < 0) & (facing | twosided[mat])
+        keep = ((scene.tri_light[tri] < 0) & (facing | twosided[mat])
+                & (reflectance[mat] > 0).any(axis=1))
         p = origin + t[:, None] * d
         p -= ((p - v[:, 0]) * n).sum(axis=1, keepdims=True) * n   # onto the triangle's plane
         out.append(np.concatenate([p, n, reflectance[mat]], axis=1)[keep])
@@ -213,6 +216,9 @@ def measure(scene, estimators, points: int, light_points: int, seed: int,
     pairs = can.size
     result = {"lights": len(scene.lights), "triangles": scene.num_triangles,
               "points": len(pts), "light_points": light_points ** 2,
+              # Points no light can reach (a ceiling seen from below, the underside of a
+              # door's head): every estimator's mass there is on "cannot", or none.
+              "points_without_contributing_light": int((~can.any(axis=1)).sum()),
               "pairs": {"cannot": float((~can).sum() / pairs),
                         "occluded": float(blocked[can].sum() / pairs),
                         "visible": float((1 - blocked[can]).sum() / pairs)},
@@ -224,6 +230,10 @@ def measure(scene, estimators, points: int, light_points: int, seed: int,
             raise RuntimeError(f"{name}: a non-finite pmf")
         r = mass_shares(pmf, can, blocked)
         sums = pmf.astype(np.float64).sum(axis=1)
+        # The share of the mass spent where no light can contribute at all (all "cannot").
+        unreachable = ~can.any(axis=1)
+        r["cannot_at_unreachable_points"] = float(sums[unreachable].sum()
+                                                  / max(sums.sum(), 1e-300))
         r["no_light_points"] = int((sums == 0).sum())
         r["pmf_sum_max_error"] = float(np.abs(sums[sums > 0] - 1).max(initial=0.0))
         result["estimators"][name] = r
@@ -241,7 +251,8 @@ def table_rows(results: dict) -> list[dict]:
                          "occluded %": 100 * e["occluded"],
                          "visible %": 100 * e["visible"],
                          "on partly blocked lights %": 100 * e["partly"],
-                         "no-light points": e["no_light_points"]})
+                         "points no light can reach": r["points_without_contributing_light"],
+                         "points given no light": e["no_light_points"]})
     return rows
 
 

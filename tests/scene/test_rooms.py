@@ -202,3 +202,43 @@ def test_mitsuba_reads_it():
     bbox = scene.bbox()
     assert bbox.max.y == pytest.approx(SMALL.room_height)
     assert bbox.max.x == pytest.approx(SMALL.extent / 2, rel=1e-5)
+
+
+@pytest.mark.mitsuba
+@pytest.mark.slow
+def test_renders_as_mitsuba_renders_it():
+    """Mitsuba 3 (scalar_rgb, direct) and ours (power), 1024 spp each, on 2 x 2 rooms at 32 x 24:
+    the luminance Y of every 8 x 8 tile and of the whole image agree under Sidak-corrected
+    z-tests at alpha 0.01 (|z| < 3.4). Each lit tile's standard error is below 2.5 % of its
+    mean (asserted), so a difference of 10 % in one (z >= 4) fails it; a light facing the
+    wrong way, a missing wall or a doorway in another place change tiles by far more."""
+    mi = pytest.importorskip("mitsuba")
+    from manylights.analysis.stats import normal_sf, sidak_alpha
+    from manylights.renderer.accumulate import Accumulator
+    from manylights.renderer.passes import Renderer
+    y = np.array([0.212671, 0.715160, 0.072169])    # sRGB to Y, as Mitsuba's moment output
+    spec = RoomsSpec(rooms=2, grid=3, width=32, height=24)
+    text, spp = rooms_xml(spec), 1024
+    mi.set_variant("scalar_rgb")
+    integrator = mi.load_dict({"type": "moment", "nested": {"type": "direct"}})
+    img = np.array(mi.render(mi.load_string(text), integrator=integrator, spp=spp, seed=11),
+                   np.float64)
+    m_mean, m_var = img[..., 4], np.maximum(img[..., 7] - img[..., 4] ** 2, 0) / (spp - 1)
+    r = Renderer(scene_of(spec), "power")
+    acc = Accumulator(r.num_pixels, channels=1)
+    for first in range(0, spp, 32):
+        acc.add((r.run_pass(12, first, 32).samples.astype(np.float64) @ y)[..., None])
+    assert acc.nonfinite == 0
+    o_mean = acc.mean().reshape(24, 32)
+    o_var = acc.variance_of_mean().reshape(24, 32)
+
+    def tiles(a):
+        return np.append(a.reshape(3, 8, 4, 8).sum(axis=(1, 3)).ravel(), a.sum())
+
+    n = np.append(np.full(12, 64.0), 768.0)
+    dm, dv = tiles(m_mean - o_mean) / n, tiles(m_var + o_var) / n ** 2
+    mean = tiles(o_mean) / n
+    lit = mean > 0.05 * mean.max()
+    assert lit.sum() >= 8 and np.all(np.sqrt(dv[lit]) < 0.025 * mean[lit])
+    p = 2 * normal_sf(np.abs(dm) / np.sqrt(dv))
+    assert p.min() > sidak_alpha(0.01, len(p)), (dm / np.sqrt(dv)).round(2)
