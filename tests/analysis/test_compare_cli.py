@@ -71,10 +71,11 @@ def test_first_compare_kernel_slopes_are_near_minus_one(first_compare):
 def test_first_compare_wall_slopes_are_near_minus_one(first_compare):
     """The same on wall seconds, which add a render's fixed cost (a kernel launch, the sums
     read back: about half a 1-spp render at 128x128 on PoCL here) and so come out steeper
-    than the kernel's. On a machine whose cores run more than one job each, those waits grow
-    with the load, not with this code: measured there they would test the neighbours."""
+    than the kernel's. On a machine whose cores run other jobs too, those waits grow with
+    the load, not with this code (-1.45 was measured at a load of 5 on 2 CPUs): there the
+    test would measure the neighbours. The run itself keeps about one job per CPU busy."""
     _, out, _, machine = first_compare
-    if machine["load"] > machine["cpus"]:
+    if machine["load"] > 1.5 * machine["cpus"]:
         pytest.skip(f"wall-clock slope not meaningful: load average {machine['load']:.1f} "
                     f"on {machine['cpus']} CPUs during the run")
     rec = json.loads((out / "results.json").read_text())
