@@ -2,8 +2,8 @@
 that are occluded, and on lights that are visible, at the points a camera sees.
 
     python benchmarks/light_visibility.py [--scenes rooms-1k,rooms-10k,many-1000]
-        [--estimators uniform,power,tree] [--points 2000] [--light-points 3] [--seed 1]
-        [--json OUT.json] [--markdown OUT.md]
+        [--estimators uniform,power,tree] [--points 2000] [--points-per-scene NAME=K,...]
+        [--light-points 3] [--seed 1] [--json OUT.json] [--markdown OUT.md]
 
 Every estimator here ranks lights by their unoccluded contribution at best; in a building
 most lights near a point are behind a wall. For each scene:
@@ -31,7 +31,7 @@ The table gives each estimator's mass on the three classes as shares of its tota
 mean over points of sum_l pmf, which is 1 but where the estimator returns "no light"), and the
 share of its mass on lights that are partly blocked (some rays blocked, some not).
 
-Nothing here is timed.
+No figure here is a timing; each scene's seconds are recorded only to plan runs.
 """
 
 from __future__ import annotations
