@@ -24,13 +24,6 @@ def write_channels_exr(path, channels: dict[str, np.ndarray], metadata: dict | N
     write_image(str(path), pixels, names, metadata or {}, oiio.FLOAT)
 
 
-def write_png8(path, rgb8: np.ndarray, metadata: dict | None = None) -> None:
-    """An 8-bit RGB PNG of display values (no transform applied)."""
-    import OpenImageIO as oiio
-    md = {k: str(v) for k, v in (metadata or {}).items()}
-    write_image(str(path), np.asarray(rgb8, np.uint8), ("R", "G", "B"), md, oiio.UINT8)
-
-
 def write_csv(path, rows: list[dict], columns) -> None:
     with atomic_path(path) as tmp:
         with open(tmp, "w", newline="", encoding="utf-8") as f:

@@ -165,9 +165,10 @@ def about(record: dict) -> list[tuple[str, str]]:
     ]
 
 
-def _md_table(head, rows) -> list[str]:
+def _md_table(head, rows, text_columns=(1,)) -> list[str]:
     out = ["| " + " | ".join(head) + " |",
-           "|" + "|".join("---" if i == 1 else "---:" for i in range(len(head))) + "|"]
+           "|" + "|".join("---" if i in text_columns else "---:" for i in range(len(head)))
+           + "|"]
     out += ["| " + " | ".join(r) + " |" for r in rows]
     return out
 
@@ -179,10 +180,11 @@ def report_markdown(record: dict) -> str:
     for w in record.get("warnings", []):
         lines += [f"> warning: {w}", ""]
     lines += ["## Ranked by time to target", ""] + _md_table(*ranked_table(record))
-    lines += ["", "## Mean over runs, per budget", ""] + _md_table(*points_table(record))
+    lines += ["", "## Mean over runs, per budget", ""]
+    lines += _md_table(*points_table(record), text_columns=(0,))
     et = record["equal_time"]
     lines += ["", f"## At equal time (closest to {format_number(et['time'])} s wall)", ""]
-    lines += _md_table(*equal_time_table(record))
+    lines += _md_table(*equal_time_table(record), text_columns=(0,))
     lines += ["", "Every render (each run, seed and time) is in results.csv and results.json.",
               "", "## Definitions", "", METRIC_TEXT, ""]
     figs = [f for f in record.get("files", []) if f.endswith(".png")]
