@@ -242,6 +242,12 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("devices", help="list OpenCL devices (* marks the default)")
     d.set_defaults(func=cmd_devices)
 
+    from manylights.view.command import add_arguments as add_view_arguments, cmd_view
+    v = sub.add_parser("view", help="watch a render converge in the browser: estimators, "
+                                    "camera and painted regions chosen live")
+    add_view_arguments(v)
+    v.set_defaults(func=cmd_view)
+
     from manylights.scene.generate import add_command as add_generate
     add_generate(sub)
     from manylights.analysis.commands import add_commands
