@@ -11,7 +11,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from manylights.renderer.options import RenderOptions
-from manylights.selective.allocation import allocate, choose_estimators
+from manylights.selective.allocation import allocate, choice_flip_rate, choose_estimators
 from manylights.selective.pilot import Pilot, RegionStatistics, region_statistics
 from manylights.selective.plan import AUTO, OPTION_KEYS, Plan, Region
 
@@ -117,9 +117,12 @@ def choose_auto_estimators(plan: Plan, pilot: Pilot, spp: dict[int, int]) -> Est
         discount[rid] = (n - kept) / n
     trial_region = pilot.region_map.ravel()[pilot.trial_pixels]
     choice, scores = choose_estimators(pilot.trials, trial_region, auto, fallback, keep, discount)
+    # How often a trial drawn again would choose otherwise (a run with another seed).
+    flips = choice_flip_rate(pilot.trials, trial_region, auto, fallback, choice, keep, discount)
     options, records = {}, {}
     for rid in auto:
         i = choice[rid]
         options[rid] = auto_options(plan.regions[rid], cands[i], pilot.trial_raw[i])
-        records[rid] = {**scores[rid], "chosen": pilot.trials[i].label}
+        records[rid] = {**scores[rid], "chosen": pilot.trials[i].label,
+                        "flip_rate": flips[rid]}
     return EstimatorChoice(options, records)

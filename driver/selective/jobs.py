@@ -10,6 +10,8 @@ passes, the least advanced job first, so the progress bar moves evenly.
 
 from __future__ import annotations
 
+import time
+import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -17,26 +19,52 @@ import numpy as np
 from manylights.errors import ManylightsError
 from manylights.renderer.accumulate import Accumulator
 from manylights.renderer.options import RenderOptions
-from manylights.renderer.passes import DeviceScene, Renderer, default_pass_size
+from manylights.renderer.passes import (LOCAL_SIZE, DeviceScene, DeviceSums, Renderer,
+                                        default_pass_size)
 from manylights.renderer.passloop import LoopResult, Pass, Sink, Tally, run_passes
 from manylights.renderer.progress import Progress
 from manylights.scene.model import Scene
 from manylights.selective.records import options_record
 
 
+# Renderers whose kernels have been launched once (PoCL makes a kernel's machine code at
+# its first launch): a warm-up's seconds are start-up, not render time.
+_WARM: "weakref.WeakSet[Renderer]" = weakref.WeakSet()
+
+
+def warm_up(renderer: Renderer) -> None:
+    """Launch each of the renderer's kernels once, on a few pixels into accumulators of
+    their own (nothing of the image), unless it has been launched before."""
+    if renderer in _WARM:
+        return
+    pixels = renderer.all_pixels[:min(LOCAL_SIZE, renderer.num_pixels)]
+    renderer.run_pass(0, 0, 1, pixels)
+    if renderer.sums_kernel is not None:
+        sums = DeviceSums(renderer, Accumulator(len(pixels)))
+        renderer.run_pass_sums(sums, 0, 0, 1, pixels, by_item=True)
+    _WARM.add(renderer)
+
+
 class Renderers:
     """One Renderer per distinct RenderOptions, all on one DeviceScene; and the record of
-    each options' program (computed once: it reads every kernel source)."""
+    each options' program (computed once: it reads every kernel source). A renderer is
+    built and warmed up (warm_up) on first use; those seconds are added to `clock`'s
+    start-up, so that they do not count as render time."""
 
-    def __init__(self, scene: Scene, device_scene: DeviceScene):
+    def __init__(self, scene: Scene, device_scene: DeviceScene, clock=None):
         self.scene, self.ds = scene, device_scene
+        self.clock = clock
         self.by_options: dict[RenderOptions, Renderer] = {}
         self._records: dict[RenderOptions, dict] = {}
 
     def get(self, options: RenderOptions) -> Renderer:
         r = self.by_options.get(options)
         if r is None:
+            t0 = time.perf_counter()
             r = self.by_options[options] = self.ds.renderer(options)
+            if self.clock is not None:
+                warm_up(r)
+                self.clock.add_startup(time.perf_counter() - t0)
         return r
 
     def record(self, options: RenderOptions) -> dict:

@@ -1,27 +1,48 @@
 """A variance map's trial and pilot: before the regions are rendered, each estimator
 candidate renders a few samples of a grid of trial pixels (the trial), then the pilot's
 options render a few samples of every pixel (the pilot), whose relative variance, smoothed
-and cut at quantiles, is the region map. The regions that render as the pilot keep its
-samples; manylights.selective.budget decides the rest from what is measured here."""
+and cut at quantiles, is the region map. manylights.selective.budget and
+manylights.selective.heldout decide the rest from what is measured here.
+
+The trial's cost is bounded: its seconds are at most VarianceMap.trial_share of the budget,
+an equal part for each candidate. Each candidate first renders a probe of a few trial
+pixels, which measures its seconds per sample, then as many more as its part allows, in
+the trial's list order (a fixed shuffle of the grid, so that any first part of it covers
+the whole image). With held-out decisions the trial's samples are a stream of their own
+(another seed): the image never uses them, and nothing the trial decides depends on the
+samples a pixel keeps."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from manylights.lights.registry import get as get_estimator
 from manylights.renderer.accumulate import Accumulator
 from manylights.renderer.options import RenderOptions
 from manylights.renderer.progress import Progress
 from manylights.scene.model import Scene
-from manylights.selective.allocation import (Trial, image_tile_order, option_label, tile_order,
+from manylights.selective.allocation import (Trial, choice_flip_rate, choose_estimators,
+                                             image_tile_order, morton_code, option_label,
                                              trial_pixels)
+from manylights.selective.clock import Clock, Phase
 from manylights.selective.jobs import Job, Renderers, job_pass_size, render_jobs
-from manylights.selective.maps import box_filter, id_dtype, relative_variance
+from manylights.selective.maps import box_filter, causal_mean, id_dtype, relative_variance
 from manylights.selective.plan import Plan
 
-# An estimator trial runs in this many rounds (see variance_pilot).
+# After its probe, each candidate renders the rest of its trial pixels in this many chunks,
+# the candidates taking turns, so that other work on the device slows them alike.
 TRIAL_ROUNDS = 2
+# Trial pixels of a candidate's probe, divided by its relative cost (registry) but at least
+# PROBE_MIN: the probe measures seconds per sample before the trial's share is known.
+PROBE_PIXELS = 64
+PROBE_MIN = 8
+# Held-out decisions: the trial's seed is the image's plus this (a stream of its own).
+TRIAL_SEED_OFFSET = 0x9E3779B9
+# The fixed shuffle of the trial grid.
+TRIAL_ORDER_KEY = 0x7121A1
 
 
 @dataclass
@@ -32,12 +53,13 @@ class Pilot:
     spp: int
     per_sample_relvar: np.ndarray    # (pixels,) the pilot's a_i
     region_map: np.ndarray
-    seconds_per_sample: float        # the pilot's options' device seconds per sample
+    seconds_per_sample: float        # the pilot's options' seconds per sample
     trials: list[Trial]
     trial_raw: list[dict]            # each trial's candidate as the plan gives it
     trial_pixels: np.ndarray
     samples: int                     # samples rendered, trial included
     record: dict
+    held_out: bool = False           # the trial's samples are not the image's
 
     def trial_of(self, options: RenderOptions) -> int | None:
         """The index of the trial of `options`, None if no candidate has them."""
@@ -46,7 +68,7 @@ class Pilot:
 
 @dataclass
 class RegionStatistics:
-    """A region's mean per-sample relative variance and device seconds per sample."""
+    """A region's mean per-sample relative variance and seconds per sample."""
     relvar_per_sample: float
     seconds_per_sample: float
 
@@ -60,113 +82,213 @@ def region_statistics(o: RenderOptions, pixels: np.ndarray, pilot: Pilot) -> Reg
         return RegionStatistics(float(pilot.per_sample_relvar[pixels].mean()),
                                 pilot.seconds_per_sample)
     t = pilot.trials[i]
-    where = np.isin(pilot.trial_pixels, pixels)
-    a = t.per_sample_relvar[where] if where.any() else t.per_sample_relvar
+    where = np.isin(pilot.trial_pixels, pixels) & np.isfinite(t.per_sample_relvar)
+    a = t.per_sample_relvar[where] if where.any() else \
+        t.per_sample_relvar[np.isfinite(t.per_sample_relvar)]
     return RegionStatistics(float(a.mean()), t.seconds_per_sample)
+
+
+def trial_ratio(o: RenderOptions, pixels: np.ndarray, pilot: Pilot) -> float:
+    """How much higher options o's per-sample relative variance is than the pilot's, on
+    the trial pixels among `pixels` both rendered (all both rendered if none): 1 for the
+    pilot's options or options no candidate has."""
+    i, k = pilot.trial_of(o), pilot.trial_of(pilot.options)
+    if o == pilot.options or i is None or k is None:
+        return 1.0
+    a, b = pilot.trials[i].per_sample_relvar, pilot.trials[k].per_sample_relvar
+    both = np.isfinite(a) & np.isfinite(b)
+    where = both & np.isin(pilot.trial_pixels, pixels)
+    if where.sum() < 8:
+        where = both
+    den = float(b[where].sum())
+    return float(a[where].sum()) / den if den > 0 else 1.0
 
 
 @dataclass
 class _TrialRun:
     candidates: list[RenderOptions]
     raw: list[dict]                  # each candidate as the plan gives it
-    pixels: np.ndarray               # the trial pixels, in tile order
+    pixels: np.ndarray               # the trial pixels, in the trial's list order
     accs: list[Accumulator]          # each candidate's samples of the trial pixels
+    rendered: list[int]              # how many of `pixels` (the first ones) each rendered
     trials: list[Trial]
     records: list[dict]
     samples: int
+    seed: int
+    share_seconds: float             # each candidate's bound
 
 
-def _trial(plan: Plan, default: RenderOptions, renderers: Renderers, seed: int,
-           pass_size: int | None, w: int, h: int, bar: Progress) -> _TrialRun:
+def trial_order(width: int, height: int, stride: int) -> np.ndarray:
+    """The trial grid (allocation.trial_pixels) in a fixed shuffled order."""
+    grid = trial_pixels(width, height, stride)
+    return grid[np.random.default_rng(TRIAL_ORDER_KEY).permutation(len(grid))]
+
+
+def _probe_pixels(o: RenderOptions, scene: Scene, n: int) -> int:
+    cost = get_estimator(o.estimator).relative_cost(max(len(scene.lights), 1), o)
+    return min(n, max(PROBE_MIN, PROBE_PIXELS // max(cost, 1)))
+
+
+def _trial(plan: Plan, scene: Scene, default: RenderOptions, renderers: Renderers, seed: int,
+           pass_size: int | None, bar: Progress, budget_seconds_at) -> _TrialRun:
+    """`budget_seconds_at(seconds_per_sample)`: the budget in seconds, for a samples budget
+    at that cost per sample (the candidates' median probed)."""
     vm = plan.map
+    w, h = scene.sensor.width, scene.sensor.height
     pairs = vm.candidates(default)
     raw, cands = [c for c, _ in pairs], [o for _, o in pairs]
-    tpix = tile_order(trial_pixels(w, h, vm.trial_stride), w) if cands else \
-        np.zeros(0, np.uint32)
-    samples = 0
-    # The candidates take turns over TRIAL_ROUNDS slices of the trial pixels, so that other
-    # work on the device slows them alike rather than whichever ran at the time.
-    accs = [Accumulator(len(tpix)) for _ in cands]
+    order = trial_order(w, h, vm.trial_stride) if cands else np.zeros(0, np.uint32)
+    tseed = (seed + TRIAL_SEED_OFFSET) % 2**32 if vm.held_out else seed
+    accs = [Accumulator(len(order)) for _ in cands]
+    rendered = [0] * len(cands)
     jobs = [[] for _ in cands]
-    for chunk in np.array_split(np.arange(len(tpix)), min(TRIAL_ROUNDS, max(len(tpix), 1))):
-        for i, o in enumerate(cands):
-            r = renderers.get(o)
-            job = Job(-1, r, tpix[chunk], vm.pilot_spp, seed,
-                      job_pass_size(r, chunk, pass_size), slots=chunk)
-            samples += render_jobs([job], accs[i], bar=bar, bar_at=samples).tally.samples
-            jobs[i].append(job)
+    samples = 0
+
+    def render_chunk(i, end):
+        nonlocal samples
+        r = renderers.get(cands[i])
+        slots = np.arange(rendered[i], end)
+        # In tile order on the device (neighbours share BVH nodes); slots follow the pixels.
+        sort = np.argsort(morton_code(order[slots], w), kind="stable")
+        slots = slots[sort]
+        job = Job(-1, r, order[slots], vm.pilot_spp, tseed,
+                  job_pass_size(r, slots, pass_size), slots=slots)
+        samples += render_jobs([job], accs[i], bar=bar, bar_at=samples).tally.samples
+        jobs[i].append(job)
+        rendered[i] = end
+
+    for i, o in enumerate(cands):
+        render_chunk(i, _probe_pixels(o, scene, len(order)))
+
+    def rate(i):
+        js = jobs[i]
+        n = sum(j.rendered() for j in js)
+        return sum(j.tally.seconds for j in js) / max(n, 1)
+
+    share = math.inf
+    if cands:
+        share = vm.trial_share * budget_seconds_at(float(np.median([rate(i) for i in
+                                                                    range(len(cands))])))
+        share /= len(cands)
+    for k in range(TRIAL_ROUNDS):
+        for i in range(len(cands)):
+            spent = sum(j.tally.seconds for j in jobs[i])
+            allowed = rendered[i] + int(max(share - spent, 0.0) / (rate(i) * vm.pilot_spp))
+            allowed = min(len(order), allowed)
+            end = rendered[i] + -(-(allowed - rendered[i]) // (TRIAL_ROUNDS - k))
+            if end > rendered[i]:
+                render_chunk(i, end)
     trials, records = [], []
-    for o, acc, js in zip(cands, accs, jobs):
-        k = vm.pilot_spp * len(tpix)
-        kernel = sum(j.tally.kernel_seconds for j in js)
-        t = Trial(o, option_label(o, default),
-                  relative_variance(*acc.mean_and_variance()) * vm.pilot_spp,
-                  kernel / max(k, 1))
+    for o, acc, js, n in zip(cands, accs, jobs, rendered):
+        k = sum(j.rendered() for j in js)
+        seconds = sum(j.tally.seconds for j in js)
+        a = np.full(len(order), np.nan)
+        a[:n] = relative_variance(*acc.mean_and_variance(np.arange(n))) * vm.pilot_spp
+        # The chunks' seconds per sample, the probe's aside (its launch is mostly overhead).
+        rates = [j.tally.seconds / j.rendered() for j in js[1:] if j.rendered()]
+        spread = float(np.std(np.log(rates))) if len(rates) > 1 else 0.0
+        t = Trial(o, option_label(o, default), a, seconds / max(k, 1), spread)
         trials.append(t)
         records.append({"label": t.label, **renderers.record(o),
-                        "samples": k, "kernel_seconds": kernel,
-                        "seconds": sum(j.tally.seconds for j in js),
+                        "samples": k, "trial_pixels": n,
+                        "kernel_seconds": sum(j.tally.kernel_seconds for j in js),
+                        "seconds": seconds,
                         "shadow_rays_traced": sum(j.tally.shadow_rays for j in js),
                         "seconds_per_sample": t.seconds_per_sample,
-                        "mean_relvar_per_sample": float(t.per_sample_relvar.mean()),
+                        "seconds_spread": spread,
+                        "mean_relvar_per_sample": float(np.nanmean(a)) if n else None,
                         "relvar_x_seconds": t.cost()})
-    return _TrialRun(cands, raw, tpix, accs, trials, records, samples)
+    return _TrialRun(cands, raw, order, accs, rendered, trials, records, samples, tseed,
+                     share)
+
+
+def held_out_smooth(values: np.ndarray, radius: int) -> np.ndarray:
+    """maps.causal_mean of `values` (H, W) over `radius`, the whole image's mean where a
+    pixel has no pixel before it (the first one): what held-out decisions see of a pixel."""
+    mean, count = causal_mean(values, radius)
+    return np.where(count > 0, mean, float(np.mean(values)))
 
 
 def variance_pilot(scene: Scene, plan: Plan, base: RenderOptions, renderers: Renderers,
-                   seed: int, pass_size: int | None, progress: bool) -> Pilot:
+                   seed: int, pass_size: int | None, progress: bool,
+                   clock: Clock | None = None) -> Pilot:
     """The estimator trial (if the map has candidates), then the pilot, then the map."""
     vm = plan.map
+    clock = clock or Clock()
     w, h = scene.sensor.width, scene.sensor.height
     num_pixels = w * h
     default = plan.default_options(base)
-    n_cands = len(vm.candidates(default))
-    n_trial = len(trial_pixels(w, h, vm.trial_stride)) if n_cands else 0
+    pairs = vm.candidates(default)
     explicit = default.with_(estimator=vm.estimator) if vm.estimator is not None else None
-    # The pilot's options render the trial pixels once if they are a candidate's (below).
-    shared = bool(n_cands) and (explicit is None or explicit in vm.candidate_options(default))
-    bar = Progress(vm.pilot_spp * (num_pixels + n_trial * (n_cands - shared)),
-                   unit="pilot samples", enabled=progress)
-    trial = _trial(plan, default, renderers, seed, pass_size, w, h, bar)
+    bar = Progress(vm.pilot_spp * num_pixels * 2, unit="pilot samples", enabled=progress)
+
+    def budget_seconds_at(seconds_per_sample):
+        if plan.budget_seconds is not None:
+            return plan.budget_seconds
+        return (plan.budget or vm.pilot_spp) * num_pixels * seconds_per_sample
+
+    with Phase(clock, "trial"):
+        trial = _trial(plan, scene, default, renderers, seed, pass_size, bar,
+                       budget_seconds_at)
     cands, tpix, samples = trial.candidates, trial.pixels, trial.samples
+    choice_record = None
     if explicit is not None:
         popts, chosen_by = explicit, "map.variance.estimator"
     elif trial.trials:
-        popts = trial.trials[int(np.argmin([t.cost() for t in trial.trials]))].options
-        chosen_by = "trial"
+        # The pilot's estimator: the plan's default where it is plausibly the best over
+        # the whole image, else the first plausible candidate (a steady choice).
+        keep = cands.index(default) if default in cands else None
+        everywhere = np.zeros(len(tpix), np.int64)
+        fallback = int(np.argmin([t.cost() for t in trial.trials]))
+        pick, scores = choose_estimators(trial.trials, everywhere, [0], fallback, keep)
+        popts, chosen_by = cands[pick[0]], "trial"
+        flip = choice_flip_rate(trial.trials, everywhere, [0], fallback, pick, keep)
+        choice_record = {**scores[0], "flip_rate": flip[0]}
     else:
         popts, chosen_by = default.validate(), "default"
-    pilot_acc = Accumulator(num_pixels)
-    rest = image_tile_order(w, h)
-    if popts in cands:
-        # The trial's samples of the pilot's options are the pilot's samples of the trial
-        # pixels (same seed, pixels and sample indices): kept, not rendered twice.
-        acc = trial.accs[cands.index(popts)]
-        for name in ("sum", "sum_sq", "count"):
-            getattr(pilot_acc, name)[tpix] = getattr(acc, name)
-        keep = np.ones(num_pixels, bool)
-        keep[tpix] = False
-        rest = rest[keep[rest]]
-    pr = renderers.get(popts)
-    pj = Job(-1, pr, rest, vm.pilot_spp, seed, job_pass_size(pr, rest, pass_size))
-    k = 0
-    if len(rest):
-        k = render_jobs([pj], pilot_acc, bar=bar, bar_at=samples).tally.samples
-    bar.close()
-    samples += k
-    pilot_acc.nonfinite += sum(a.nonfinite for a in trial.accs)
-    if popts in cands:
-        seconds_per_sample = trial.trials[cands.index(popts)].seconds_per_sample
-    else:
-        seconds_per_sample = pj.tally.kernel_seconds / max(k, 1)
-    relvar_flat = relative_variance(*pilot_acc.mean_and_variance())
-    smoothed = box_filter(relvar_flat.reshape(h, w), vm.smooth)
-    cuts = np.quantile(smoothed, list(vm.quantiles))
-    # maps.variance_map's ids, its smoothing and quantiles computed once for map and record
-    region_map = np.searchsorted(cuts, smoothed, side="left").astype(id_dtype(len(cuts)))
+    with Phase(clock, "pilot"):
+        pilot_acc = Accumulator(num_pixels)
+        rest = image_tile_order(w, h)
+        kept = 0
+        if popts in cands and not vm.held_out:
+            # The trial's samples of the pilot's options are the pilot's samples of its
+            # trial pixels (same seed, pixels and sample indices): kept, not rendered twice.
+            i = cands.index(popts)
+            kept = trial.rendered[i]
+            acc = trial.accs[i]
+            for name in ("sum", "sum_sq", "count"):
+                getattr(pilot_acc, name)[tpix[:kept]] = getattr(acc, name)[:kept]
+            keep_mask = np.ones(num_pixels, bool)
+            keep_mask[tpix[:kept]] = False
+            rest = rest[keep_mask[rest]]
+        pr = renderers.get(popts)
+        pj = Job(-1, pr, rest, vm.pilot_spp, seed, job_pass_size(pr, rest, pass_size))
+        k = 0
+        if len(rest):
+            k = render_jobs([pj], pilot_acc, bar=bar, bar_at=samples).tally.samples
+        bar.close()
+        samples += k
+        if not vm.held_out:
+            pilot_acc.nonfinite += sum(a.nonfinite for a in trial.accs)
+        if popts in cands and (kept or not k):
+            seconds_per_sample = trial.trials[cands.index(popts)].seconds_per_sample
+        else:
+            seconds_per_sample = pj.tally.seconds / max(k, 1)
+    with Phase(clock, "map"):
+        relvar_flat = relative_variance(*pilot_acc.mean_and_variance())
+        if vm.held_out:
+            smoothed = held_out_smooth(relvar_flat.reshape(h, w), vm.smooth + 1)
+        else:
+            smoothed = box_filter(relvar_flat.reshape(h, w), vm.smooth)
+        cuts = np.quantile(smoothed, list(vm.quantiles))
+        # maps.variance_map's ids (held-out: of the causal mean), its smoothing and
+        # quantiles computed once for map and record
+        region_map = np.searchsorted(cuts, smoothed, side="left").astype(
+            id_dtype(len(cuts)))
     records = trial.records
     record = {"estimator": popts.estimator, "options": option_label(popts, default),
               "chosen_by": chosen_by, "spp": vm.pilot_spp, "samples": samples,
+              "decisions": vm.decisions,
               "kernel_seconds": pj.tally.kernel_seconds + sum(t["kernel_seconds"]
                                                               for t in records),
               "seconds": pj.tally.seconds + sum(t["seconds"] for t in records),
@@ -175,6 +297,15 @@ def variance_pilot(scene: Scene, plan: Plan, base: RenderOptions, renderers: Ren
               "quantiles": list(vm.quantiles), "smooth": vm.smooth,
               "thresholds": [float(t) for t in cuts],
               "trial_pixels": int(len(tpix)), "trial_stride": vm.trial_stride,
+              "trial_seed": trial.seed, "trial_share": vm.trial_share,
+              "trial_seconds": sum(t["seconds"] for t in records),
+              "trial_samples": trial.samples,
+              "trial_share_seconds_per_candidate": (trial.share_seconds
+                                                    if math.isfinite(trial.share_seconds)
+                                                    else None),
               "trial": records}
+    if choice_record is not None:
+        record["choice"] = choice_record
     return Pilot(popts.validate(), pilot_acc, vm.pilot_spp, relvar_flat * vm.pilot_spp,
-                 region_map, seconds_per_sample, trial.trials, trial.raw, tpix, samples, record)
+                 region_map, seconds_per_sample, trial.trials, trial.raw, tpix, samples,
+                 record, vm.held_out)

@@ -34,6 +34,12 @@ MAX_ROUNDS = 8
 # A region's estimator (or spp) chosen by the plan from a pilot: see VarianceMap.
 AUTO = "auto"
 
+# A candidate that stands for every estimator of the registry (with its other keys).
+REGISTRY_CANDIDATES = "registry"
+
+# How a variance map's decisions see the samples (VarianceMap.decisions).
+DECISIONS = ("held-out", "own")
+
 # Region keys that are RenderOptions fields (None: inherit).
 OPTION_KEYS = ("estimator", "integrator", "max_depth", "mis", "shadow_rays", "candidates",
                "ris_source", "rr_depth")
@@ -94,6 +100,18 @@ class VarianceMap:
     now has more samples of its own, but at least 1 if `smooth` is) as sqrt(a / c). A pixel
     keeps its region and estimator: only its sample count changes.
 
+    `decisions`: "held-out" (the default) decides every pixel's region and sample counts from
+    the pixels before it in scanline order only (maps.causal_mean), never from its own
+    samples, and runs the trial on samples of its own (another seed) that the image does not
+    use; so no pixel's samples decide how many samples it gets, and its mean is unbiased.
+    "own" is the scheme before it: the pilot's map and every later round from each pixel's
+    own samples (smoothed with its neighbours'), biased low where rare bright samples decide
+    (benchmarks/selective_benefit.py measures it); kept to measure that bias against.
+
+    `trial_share`: the trial's seconds are at most this share of the budget (of
+    budget_seconds, or of the budget's samples at the candidates' median probed cost),
+    split evenly between the candidates; a costly candidate renders fewer trial pixels.
+
     `floor_share`: no "auto"-spp region gets fewer than this share of the budget per pixel
     (a defensive allocation): a pilot of a few samples misses the rare bright paths of a
     pixel (small or enclosed lights far off), calls it converged and would starve it; with a
@@ -108,6 +126,8 @@ class VarianceMap:
     trial_stride: int = 4
     rounds: int = 1
     floor_share: float = 0.25
+    decisions: str = "held-out"
+    trial_share: float = 0.1
 
     def __post_init__(self):
         # Candidates as sorted (key, value) tuples: hashable, and equal when equal as dicts.
@@ -125,14 +145,24 @@ class VarianceMap:
         """The smoothing radius of the rounds after the first."""
         return max(self.smooth - 1, min(self.smooth, 1))
 
+    @property
+    def held_out(self) -> bool:
+        return self.decisions == "held-out"
+
     def candidates(self, base: RenderOptions) -> list[tuple[dict, RenderOptions]]:
         """Each candidate as (its keys, RenderOptions over `base`), in order, a candidate
-        whose options an earlier one already has dropped."""
+        whose options an earlier one already has dropped; "registry" is every registered
+        estimator, in the registry's order, with the entry's other keys."""
+        from manylights.lights.registry import REGISTRY
         out = []
         for c in self.estimators:
-            o = replace(base, **dict(c)).validate()
-            if o not in [x for _, x in out]:
-                out.append((dict(c), o))
+            c = dict(c)
+            names = list(REGISTRY) if c["estimator"] == REGISTRY_CANDIDATES else [c["estimator"]]
+            for name in names:
+                keys = {**c, "estimator": name}
+                o = replace(base, **keys).validate()
+                if o not in [x for _, x in out]:
+                    out.append((keys, o))
         return out
 
     def candidate_options(self, base: RenderOptions) -> list[RenderOptions]:
@@ -143,12 +173,16 @@ class VarianceMap:
 class Plan:
     """A region table and where its map comes from (an array, a ShapesMap, a MaskMap, a
     VarianceMap; None: every pixel is region 0). `budget`: mean samples per pixel of the
-    whole render, pilot included, shared by the regions whose spp is "auto"."""
+    whole render, pilot included, shared by the regions whose spp is "auto";
+    `budget_seconds` instead: seconds of the render (trial, pilot and every host step
+    included; the start-up, scene upload and program builds, apart), shared by the "auto"
+    regions by their measured seconds per sample."""
     regions: dict[int, Region] | list[Region]
     map: object = None
     budget: float | None = None
     path: str | None = None
     defaults: dict = field(default_factory=dict)
+    budget_seconds: float | None = None
 
     def __post_init__(self):
         if not isinstance(self.regions, dict):
@@ -202,7 +236,7 @@ class Plan:
             if isinstance(r.spp, str):
                 if r.spp != "auto":
                     raise self.error(f"{key}.spp", f"spp is a number or \"auto\" (got '{r.spp}')")
-                if not isinstance(self.map, VarianceMap) or self.budget is None:
+                if not isinstance(self.map, VarianceMap) or not self.budgeted:
                     raise self.error(f"{key}.spp", '"auto" needs a variance map and a budget')
             elif r.spp is not None and (not _is_int(r.spp) or r.spp < 1):
                 raise self.error(f"{key}.spp", f"spp must be at least 1 (got {r.spp})")
@@ -214,8 +248,30 @@ class Plan:
                 raise self.error(f"{key}.seed_offset", "a seed offset is an integer in 0..2^32-1")
         if self.budget is not None and not (_is_number(self.budget) and self.budget > 0):
             raise self.error("budget", f"the budget must be a positive number (got {self.budget})")
+        self._check_budget_seconds()
         self._check_map_ids()
         return self
+
+    @property
+    def budgeted(self) -> bool:
+        return self.budget is not None or self.budget_seconds is not None
+
+    def _check_budget_seconds(self) -> None:
+        t = self.budget_seconds
+        if t is None:
+            return
+        if not (_is_number(t) and math.isfinite(t) and t > 0):
+            raise self.error("budget_seconds", f"a time budget is a positive number of "
+                                               f"seconds (got {t})")
+        if self.budget is not None:
+            raise self.error("budget_seconds", "give budget (samples) or budget_seconds, "
+                                               "not both")
+        auto = [r for r in self.regions.values() if not r.constant and r.spp == "auto"]
+        if not isinstance(self.map, VarianceMap) or not auto:
+            raise self.error("budget_seconds", 'a time budget is shared by regions with '
+                                               'spp = "auto" of a variance map')
+        if not self.map.held_out:
+            raise self.error("budget_seconds", 'a time budget needs decisions = "held-out"')
 
     def _check_map_ids(self) -> None:
         m = self.map
@@ -254,6 +310,13 @@ class Plan:
             if not _is_int(m.rounds) or not 1 <= m.rounds <= MAX_ROUNDS:
                 raise self.error("map.variance.rounds",
                                  f"rounds must be in 1..{MAX_ROUNDS} (got {m.rounds})")
+            if m.decisions not in DECISIONS:
+                raise self.error("map.variance.decisions",
+                                 f"decisions are {' or '.join(DECISIONS)} (got {m.decisions!r})")
+            if not (_is_number(m.trial_share) and 0 < m.trial_share < 1):
+                raise self.error("map.variance.trial_share",
+                                 f"trial_share is a share of the budget in (0, 1) "
+                                 f"(got {m.trial_share})")
             if not (_is_number(m.floor_share) and 0 <= m.floor_share < 1):
                 raise self.error("map.variance.floor_share",
                                  f"floor_share is a share of the budget in [0, 1) "
@@ -270,6 +333,8 @@ class Plan:
                                      f"unknown key (known: {', '.join(OPTION_KEYS)})")
                 if "estimator" not in c:
                     raise self.error(ckey, "a candidate needs an estimator")
+                if c["estimator"] == REGISTRY_CANDIDATES:
+                    c = {**c, "estimator": RenderOptions().estimator}
                 try:
                     RenderOptions(**c).validate()
                 except (ManylightsError, TypeError) as e:
@@ -333,12 +398,12 @@ def _check_id(rid, plan: Plan, key: str) -> None:
 
 _REGION_KEYS = {f.name for f in fields(Region)} - {"id"}
 _DEFAULT_KEYS = set(OPTION_KEYS) | {"spp"}
-_TOP_KEYS = {"map", "region", "default", "budget"}
+_TOP_KEYS = {"map", "region", "default", "budget", "budget_seconds"}
 _MAP_KEYS = {"mask", "ids", "shape", "background", "units", "variance"}
 _SHAPE_KEYS = {"rect": {"type", "min", "max", "id", "units"},
                "disc": {"type", "center", "radii", "ids", "units"}}
 _VARIANCE_KEYS = {"pilot_spp", "estimator", "quantiles", "smooth", "estimators",
-                  "trial_stride", "rounds", "floor_share"}
+                  "trial_stride", "rounds", "floor_share", "decisions", "trial_share"}
 
 
 class _File:
@@ -454,9 +519,13 @@ def _map(f: _File, m: dict, folder: Path):
     v = f.table(m["variance"], "map.variance")
     f.keys(v, _VARIANCE_KEYS, "map.variance")
     # Numbers (integers but for floor_share), each checked again by Plan.validate.
-    args = {key: f.number(v[key], f"map.variance.{key}", key != "floor_share")
-            for key in ("pilot_spp", "smooth", "trial_stride", "rounds", "floor_share")
-            if key in v}
+    args = {key: f.number(v[key], f"map.variance.{key}", not key.endswith("_share"))
+            for key in ("pilot_spp", "smooth", "trial_stride", "rounds", "floor_share",
+                        "trial_share") if key in v}
+    if "decisions" in v:
+        if not isinstance(v["decisions"], str):
+            raise f.error("map.variance.decisions", "expected a string")
+        args["decisions"] = v["decisions"]
     if "quantiles" in v:
         args["quantiles"] = f.numbers(v["quantiles"], "map.variance.quantiles")
     if "estimator" in v:
@@ -511,5 +580,8 @@ def load_plan(path) -> Plan:
     budget = data.get("budget")
     if budget is not None:
         f.number(budget, "budget")
+    seconds = data.get("budget_seconds")
+    if seconds is not None:
+        f.number(seconds, "budget_seconds")
     m = _map(f, data["map"], path.parent) if "map" in data else None
-    return Plan(regions, m, budget, str(path), default)
+    return Plan(regions, m, budget, str(path), default, seconds)

@@ -16,7 +16,8 @@ from manylights.renderer.options import RenderOptions
 from manylights.renderer.passes import DeviceScene, Renderer
 from manylights.renderer.program import render_program_spec, resolve_integrator
 from manylights.scene.model import Scene
-from manylights.selective.maps import MaskMap, ShapesMap
+from manylights.selective.allocation import allocation_gain, neyman_bound
+from manylights.selective.maps import MaskMap, ShapesMap, relative_variance
 from manylights.selective.plan import Plan, VarianceMap
 
 
@@ -105,3 +106,35 @@ def region_attributes(result: SelectiveResult) -> dict:
                 v = " ".join(f"{x:g}" for x in v)
             out[f"manylights:region.{rec['id']}.{k}"] = v
     return out
+
+
+def allocation_record(records: list[dict], acc: Accumulator, groups: dict, pilot) -> dict | None:
+    """What the allocation gained over a uniform one of the same samples' seconds, beside
+    the most any allocation could (allocation.neyman_bound), in relMSE x time, over the
+    rendered pixels with at least two samples: each pixel's per-sample relative variance
+    from its own samples, its seconds per sample its region's (measured on its passes).
+    Estimated from the render itself: noise in the per-pixel variances makes them look more
+    unequal than they are, so the bound reads high (benchmarks/selective_benefit.py
+    computes both from a long render instead). Meaningful as the brief bound for a plan of
+    one estimator (`one_estimator`); with several, for the estimators as chosen."""
+    rendered = [r for r in records if r["kind"] == "render" and r["pixels"]
+                and r.get("seconds_per_sample")]
+    if not rendered:
+        return None
+    px = np.concatenate([groups[r["id"]] for r in rendered])
+    c = np.concatenate([np.full(r["pixels"], r["seconds_per_sample"]) for r in rendered])
+    n = acc.count[px].astype(np.float64)
+    mean, var = acc.mean_and_variance(px)
+    a = relative_variance(mean, var) * n
+    ok = n >= 2
+    if not ok.any():
+        return None
+    bound = neyman_bound(a[ok], c[ok])
+    gain = allocation_gain(a[ok], c[ok], n[ok])
+    programs = {r["kernel_cache_key"] for r in rendered}
+    return {"one_estimator": len(programs) == 1, "pixels": int(ok.sum()),
+            "neyman_bound": bound, "allocation_gain": gain,
+            "share_of_bound": gain / bound if bound > 0 else None,
+            "saving": 1.0 - 1.0 / gain if gain > 0 else None,
+            "bound_saving": 1.0 - 1.0 / bound if bound > 0 else None,
+            "estimated_from": "this render's own per-pixel variances (the bound reads high)"}

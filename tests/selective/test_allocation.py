@@ -75,8 +75,12 @@ def test_choose_estimators_keeps_the_pilots_unless_the_trial_is_conclusive():
     base = rng.lognormal(0, 1, n)                # the pixels' own spread, shared by both
     noisy = base * rng.lognormal(0, 1.0, n)      # B: 8-sample estimates, no better on average
     trials = [_trial("A", base, 1.0), _trial("B", noisy * 0.9 * base.mean() / noisy.mean(), 1.0)]
-    assert choose_estimators(trials, region, [0], 0)[0] == {0: 1}          # B's mean is lower
+    # B's mean is lower, not significantly: both are plausible, and the first in the trials'
+    # order is taken whichever of them this draw happens to rank first (a steady choice).
+    assert choose_estimators(trials, region, [0], 0)[0] == {0: 0}
+    assert choose_estimators(trials[::-1], region, [0], 0)[0] == {0: 0}    # B first now
     assert choose_estimators(trials, region, [0], 0, keep=0)[0] == {0: 0}  # not significantly
+    assert choose_estimators(trials, region, [0], 0, keep=1)[0] == {0: 1}
     trials[1] = _trial("B", base * 0.5, 1.0)     # twice as good on every pixel
     assert choose_estimators(trials, region, [0], 0, keep=0)[0] == {0: 1}
 

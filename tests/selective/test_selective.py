@@ -96,9 +96,10 @@ def host_only_device_scene(scene, monkeypatch):
     return DeviceScene(scene)
 
 
-def refined_plan(budget=24, floor_share=0.25, rounds=3):
+def refined_plan(budget=24, floor_share=0.25, rounds=3, decisions="own"):
     vm = VarianceMap(pilot_spp=4, quantiles=(0.5, 0.9), smooth=2, rounds=rounds,
-                     estimators=("power", "uniform"), trial_stride=2, floor_share=floor_share)
+                     estimators=("power", "uniform"), trial_stride=2, floor_share=floor_share,
+                     decisions=decisions)
     return Plan([Region(i, estimator="auto", spp="auto") for i in range(3)], map=vm,
                 budget=budget, defaults={"estimator": "power"})
 
@@ -142,7 +143,8 @@ def test_a_new_map_never_recompiles(scene, ds, monkeypatch):
 
 
 def test_variance_plan_reuses_its_pilot_bit_for_bit(scene, ds):
-    vm = VarianceMap(pilot_spp=4, estimator="power", quantiles=(0.5, 0.9), smooth=1)
+    vm = VarianceMap(pilot_spp=4, estimator="power", quantiles=(0.5, 0.9), smooth=1,
+                     decisions="own")
     plan = Plan([Region(0, spp=6), Region(1, spp=16), Region(2, spp=3)], map=vm,
                 defaults={"estimator": "power"})
     res = render_selective(scene, plan, seed=2, device_scene=ds)
@@ -161,7 +163,8 @@ def test_variance_plan_reuses_its_pilot_bit_for_bit(scene, ds):
 
 def test_auto_spp_shares_the_budget_by_error(scene, ds):
     plan = Plan([Region(i, spp="auto") for i in range(3)], budget=12,
-                map=VarianceMap(4, None, (0.5, 0.9), 1), defaults={"estimator": "power"})
+                map=VarianceMap(4, None, (0.5, 0.9), 1, decisions="own"),
+                defaults={"estimator": "power"})
     res = render_selective(scene, plan, seed=2, device_scene=ds)
     spp = [r["spp"] for r in res.regions]
     assert spp[0] >= 4 and spp[0] < spp[1] < spp[2]
@@ -173,7 +176,7 @@ def test_auto_spp_shares_the_budget_by_error(scene, ds):
 
 def test_auto_estimators_every_pixel_equals_a_full_render_with_the_chosen_options(scene, ds):
     vm = VarianceMap(pilot_spp=4, quantiles=(0.5, 0.9), smooth=1,
-                     estimators=("power", "uniform"), trial_stride=2)
+                     estimators=("power", "uniform"), trial_stride=2, decisions="own")
     plan = Plan([Region(i, estimator="auto", spp="auto") for i in range(3)], map=vm,
                 budget=10, defaults={"estimator": "power"})
     res = render_selective(scene, plan, seed=5, device_scene=ds)
@@ -181,8 +184,10 @@ def test_auto_estimators_every_pixel_equals_a_full_render_with_the_chosen_option
     trial_px = (W // 2) * (H // 2)
     assert pilot["chosen_by"] == "trial" and pilot["trial_pixels"] == trial_px
     assert [t["label"] for t in pilot["trial"]] == ["power", "uniform"]
-    assert all(t["samples"] == 4 * trial_px and t["seconds_per_sample"] > 0
-               for t in pilot["trial"])
+    # Each candidate renders the first of the trial's pixels its share of the time allows.
+    assert all(8 <= t["trial_pixels"] <= trial_px and t["samples"] == 4 * t["trial_pixels"]
+               and t["seconds_per_sample"] > 0 for t in pilot["trial"])
+    assert pilot["trial_samples"] == sum(t["samples"] for t in pilot["trial"])
     # The map is that of a full render with the pilot's estimator (the trial pixels' samples
     # taken from its trial are the same samples).
     p = full(scene, ds, RenderOptions(pilot["estimator"]), 4, 5)
@@ -194,9 +199,10 @@ def test_auto_estimators_every_pixel_equals_a_full_render_with_the_chosen_option
         assert rec["reused_pilot_spp"] == (4 if rec["estimator"] == pilot["estimator"] else 0)
         assert_pixels_equal(res, full(scene, ds, RenderOptions(rec["estimator"]), rec["spp"], 5),
                             res.region == rec["id"])
-    # Each sample rendered counted once: both trials, the pilot less its trial's pixels, and
-    # what the regions add to what they kept. The budget counts them all.
-    rendered = (2 * trial_px * 4 + (W * H - trial_px) * 4
+    # Each sample rendered counted once: both trials, the pilot less the trial pixels its
+    # options rendered, and what the regions add to what they kept. The budget counts them all.
+    kept = next(t["trial_pixels"] for t in pilot["trial"] if t["label"] == pilot["estimator"])
+    rendered = (pilot["trial_samples"] + (W * H - kept) * 4
                 + sum(r["pixels"] * (r["spp"] - r["reused_pilot_spp"]) for r in res.regions))
     assert res.metadata["rendered_samples"] == rendered
     assert abs(rendered - 10 * W * H) <= 0.03 * 10 * W * H
