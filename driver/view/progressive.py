@@ -97,7 +97,8 @@ class ProgressiveImage:
     def jobs(self, t: Target, increment: int, pass_size: int | None = None) -> list[Job]:
         """This frame's jobs: in each region, the pixels below min(count) + increment (at
         most the region's spp) rendered up to it, one job per distinct sample count, in
-        passes of `pass_size` (default: the renderer's for that many pixels)."""
+        passes of at most `pass_size` samples and at most the renderer's default for that
+        many pixels."""
         jobs = []
         for rid, pixels in self.groups(t.ids).items():
             s = t.table[rid]
@@ -109,7 +110,8 @@ class ProgressiveImage:
             r = self.renderer(s.options)
             for start in np.unique(nxt[need]):
                 sub = np.ascontiguousarray(pixels[need & (nxt == start)])
-                jobs.append(Job(rid, r, sub, level, t.seed, job_pass_size(r, sub, pass_size),
+                size = job_pass_size(r, sub, None)
+                jobs.append(Job(rid, r, sub, level, t.seed, min(size, pass_size or size),
                                 start=int(start)))
         return jobs
 

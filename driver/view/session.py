@@ -17,7 +17,7 @@ import sys
 import threading
 import time
 import traceback
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +26,7 @@ from manylights.errors import ManylightsError
 from manylights.renderer.options import RenderOptions
 from manylights.view import export as exports
 from manylights.view.camera import Camera, tan_half_height, write_view
+from manylights.view.frames import Frame, make_frame, read_reference
 from manylights.view.progressive import ProgressiveImage, Target
 from manylights.view.regions import (MAX_REGIONS, RegionSettings, check_region_id,
                                      options_from, paint_rect, paint_stroke, spp_from)
@@ -34,6 +35,7 @@ from manylights.view.regions import (MAX_REGIONS, RegionSettings, check_region_i
 # half of it and halves while they are slower than twice it, from 1 spp at a run's start
 # (a quick first frame).
 FRAME_SECONDS = 0.25
+PASSES_PER_FRAME = 4
 MAX_RUNS = 6           # runs whose curves are kept for the page's plot
 MAX_POINTS = 5000      # points kept per run
 MAX_NAME = 40
@@ -41,20 +43,6 @@ MAX_NAME = 40
 MAX_TURN = 2 * math.pi
 MAX_PAN = 10.0
 ZOOM_RANGE = (1e-3, 1e3)
-
-
-@dataclass
-class Frame:
-    """One rendered frame: its numbers (`header`, sent to the page as is), the float32
-    layers the page can show, and the float64 image with the settings it was rendered with
-    (what an export writes)."""
-    header: dict
-    layers: dict[str, bytes]
-    mean: np.ndarray = field(repr=False)
-    variance: np.ndarray = field(repr=False)
-    samples: np.ndarray = field(repr=False)
-    target: Target = field(repr=False)
-    camera: Camera = field(repr=False)
 
 
 @dataclass
@@ -89,7 +77,7 @@ class Session:
         self.device = device
         self.frame_seconds = frame_seconds
         self.width, self.height = self.scene.sensor.width, self.scene.sensor.height
-        self.reference = _read_reference(reference, self.width, self.height)
+        self.reference = read_reference(reference, self.width, self.height)
         self.reference_path = str(reference) if reference is not None else None
         self.out_dir = Path(out_dir).resolve() if out_dir is not None else self.scene_path.parent
         if not self.out_dir.is_dir():
@@ -332,8 +320,12 @@ class Session:
 
     # ---- the render thread ----------------------------------------------------------
 
+    def _each_listener(self) -> list:
+        with self._cond:
+            return list(self._listeners)
+
     def _emit(self, msg: dict) -> None:
-        for li in list(self._listeners):
+        for li in self._each_listener():
             li.message(msg)
 
     def _set_status(self, status: str, version: int, message: str = "") -> None:
@@ -373,6 +365,10 @@ class Session:
                     continue
                 self._cond.wait()
 
+    def _changed(self, version: int) -> bool:
+        with self._cond:
+            return self._s.version != version
+
     def _interrupted(self, version: int) -> bool:
         with self._cond:
             return (self._closed or self._paused or self._clients == 0
@@ -386,6 +382,7 @@ class Session:
             self._report(e, 0)
             return
         self.device_info = str(ds.device_info)
+        self._emit(self.state())
         image = ProgressiveImage(ds)
         camera = self.camera0
         run = None
@@ -399,7 +396,8 @@ class Session:
                 if image.apply(target) or run is None:
                     run = self._new_run(s.label)
                     increment = 1
-                jobs = image.jobs(target, increment)
+                # A few passes a frame: a request waits for the current pass, not the frame.
+                jobs = image.jobs(target, increment, -(-increment // PASSES_PER_FRAME))
                 if not jobs:
                     with self._cond:
                         self._done_version = s.version
@@ -408,6 +406,8 @@ class Session:
                 t0 = time.perf_counter()
                 out = image.render(jobs, should_stop=lambda: self._interrupted(s.version))
                 seconds = time.perf_counter() - t0
+                if out.partial and self._changed(s.version):
+                    continue   # stopped for new settings: the next frame shows them
                 self._publish(image, target, s, camera, run, out, seconds)
                 if not out.partial:
                     if seconds < self.frame_seconds / 2:
@@ -439,41 +439,20 @@ class Session:
 
     def _publish(self, image: ProgressiveImage, target: Target, s: _Settings,
                  camera: Camera, run: dict, out, seconds: float) -> None:
-        from manylights.selective.maps import relative_variance
-        mean, var, samples = image.image()
-        relvar = relative_variance(mean, var)
-        relmse = None
-        if self.reference is not None and not camera.moved:
-            from manylights.analysis.metrics import relmse as relmse_of
-            relmse = relmse_of(mean, self.reference)
-        est = float(relvar.mean())
-        converged = not out.partial and image.converged(target)
-        t = time.perf_counter() - run["t0"]
-        spp = image.next
         self.frames += 1
-        header = {
-            "type": "frame", "number": self.frames, "run": run["id"], "label": run["label"],
-            "version": s.version, "t": t, "frame_seconds": seconds,
-            "samples": int(out.tally.samples),
-            "samples_per_second": out.tally.samples / seconds if seconds > 0 else 0.0,
-            "spp_min": int(spp.min()), "spp_max": int(spp.max()),
-            "spp_mean": float(spp.mean()), "relmse": relmse, "est_relmse": est,
-            "converged": converged, "partial": bool(out.partial),
-            "nonfinite": int(image.acc.nonfinite), "width": self.width, "height": self.height,
-        }
-        layers = {"rgb": mean.astype(np.float32).tobytes(),
-                  "variance": relvar.astype(np.float32).tobytes(),
-                  "spp": samples.astype(np.float32).tobytes()}
-        frame = Frame(header, layers, mean, var, samples, target, camera)
+        frame = make_frame(image, target, camera, number=self.frames, run=run,
+                           version=s.version, t=time.perf_counter() - run["t0"], loop=out,
+                           seconds=seconds, reference=self.reference)
+        h = frame.header
         with self._cond:
             self._latest = frame
             if len(run["points"]) < MAX_POINTS:
-                run["points"].append([t, header["spp_mean"], relmse, est])
-            if converged:
+                run["points"].append([h["t"], h["spp_mean"], h["relmse"], h["est_relmse"]])
+            if h["converged"]:
                 self._done_version = s.version
-        for li in list(self._listeners):
+        for li in self._each_listener():
             li.frame(frame)
-        if converged:
+        if h["converged"]:
             self._set_status("converged", s.version)
 
 
@@ -491,22 +470,6 @@ def _describe(o: RenderOptions) -> str:
     extra = [f"{k}={getattr(o, k)}" for k in o.as_dict()
              if k != "estimator" and getattr(o, k) != getattr(d, k)]
     return o.estimator + (f" ({', '.join(extra)})" if extra else "")
-
-
-def _read_reference(path, width: int, height: int):
-    if path is None:
-        return None
-    from manylights.renderer.output import read_exr
-    channels, _ = read_exr(path)
-    if not all(c in channels for c in "RGB"):
-        raise ManylightsError(f"{path}: a reference needs R, G and B channels")
-    ref = np.stack([channels[c] for c in "RGB"], axis=-1).astype(np.float64)
-    if ref.shape[:2] != (height, width):
-        raise ManylightsError(f"{path}: the reference is {ref.shape[1]}x{ref.shape[0]}, "
-                              f"the image {width}x{height}")
-    if not np.isfinite(ref).all():
-        raise ManylightsError(f"{path}: the reference has non-finite values")
-    return ref
 
 
 _HANDLERS = {

@@ -161,11 +161,11 @@ def test_bad_requests_get_an_error_and_the_server_lives(viewer):
     async def go():
         async with ViewerClient(v.url) as c:
             await c.frame(lambda h: h["converged"])
-            for i, msg in enumerate(bad):
+            for msg in bad:
                 before = len(c.errors)
                 if isinstance(msg, str):
                     await c.ws.send_str(msg)
-                    await c.wait(lambda: len(c.errors) > before)
+                    await c.wait(lambda n=before: len(c.errors) > n)
                 else:
                     with pytest.raises(RequestError) as e:
                         await c.request(msg)
