@@ -70,10 +70,11 @@ def test_first_compare_kernel_slopes_are_near_minus_one(first_compare):
 
 def test_first_compare_wall_slopes_are_near_minus_one(first_compare):
     """The same on wall seconds, which add a render's fixed cost (a kernel launch, the sums
-    read back: about half a 1-spp render at 128x128 on PoCL here) and so come out steeper
-    than the kernel's. On a machine whose cores run other jobs too, those waits grow with
-    the load, not with this code (-1.45 was measured at a load of 5 on 2 CPUs): there the
-    test would measure the neighbours. The run itself keeps about one job per CPU busy."""
+    read back: 4 to 9 ms at 128x128 on PoCL here, against 8 ms a sample per pixel) and so
+    come out steeper than the kernel's: -1.18 at a load average of 3 on 2 CPUs. Those waits
+    grow with the machine's load, not with this code (-1.3 at a load of 4, -1.45 at 5):
+    there the test would measure the neighbours. The run itself keeps about one job per CPU
+    busy."""
     _, out, _, machine = first_compare
     if machine["load"] > 1.5 * machine["cpus"]:
         pytest.skip(f"wall-clock slope not meaningful: load average {machine['load']:.1f} "
