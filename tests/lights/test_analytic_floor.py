@@ -1,12 +1,13 @@
 """Parallelogram and point lights over a floor (tests/data/floor-quads-points.xml), rendered
 by every estimator against the scene's closed form (analytic_floor.py) and against `all`.
 
-The image is exact, so a render's whole-image z-score has only its own noise: `all` resolves
-biases of 0.05 %, and each estimator gets the samples that bring its whole image's relative
-standard error under 0.15 % (asserted), so a bias of 0.7 % is detected with probability 0.9
-(whole-image critical |z| 3.14 at level 0.005 over three channels, plus 1.28). Per 8 x 8
-tile, the median relative standard error is about 1 % for the selecting estimators and 0.1 %
-for `all`. With MIS on (BSDF samples hit the parallelograms) and off."""
+The image is exact, so a render's whole-image z-score has only its own noise. Each estimator
+gets the samples that bring its whole image's relative standard error under 0.15 % (asserted;
+measured at seed 7: 0.11 to 0.14 %, `all` 0.012 %), so a bias of 0.7 % is detected with
+probability 0.9 (whole-image critical |z| 3.14 at level 0.005 over three channels, plus 1.28;
+`all`: 0.05 %). Per 8 x 8 tile the median relative standard error is 0.4 to 0.8 % (`all`
+0.07 %), so a tile detects a local bias of 2 to 5 % (critical |z| 4.14). `all` with MIS on
+(BSDF samples hit the parallelograms) and off."""
 
 import numpy as np
 import pytest

@@ -14,8 +14,8 @@ bound the test asserts, so it keeps the power it states:
   0.9 (whole-image critical |z| 3.14, plus 1.28 for the power);
 - many-1000, 48 x 36: under 0.65 %, so a 3 % bias is.
 
-The tile test is for local errors: the median tile's relative standard error is stated below
-each scene's spp table, and with it the local bias a tile detects with probability 0.9."""
+The tile test is for local errors: the median tile's relative standard error is stated
+with each scene's spp table, and with it the local bias a tile detects with probability 0.9."""
 
 from pathlib import Path
 
@@ -57,15 +57,15 @@ ESTIMATORS += [RenderOptions(estimator="ris", ris_source="power", candidates=8),
                RenderOptions(estimator="ris", ris_source="tree", candidates=4)]
 NAMES = [f"{o.estimator}-{o.ris_source}" if o.estimator == "ris" else o.estimator for o in ESTIMATORS]
 
-# Samples per pixel for a whole-image relative standard error under the bound (measured at
-# seed 7; the reference's included): cornell-36 under 0.22 %.
-# Median tile relative standard error (8 x 8 tiles): 1.3 % for uniform, under 1 % for the
-# rest: a tile detects a local bias of ~7 % (critical |z| 4.2 + 1.28).
+# Samples per pixel for a whole-image relative standard error under the bound, the
+# reference's included. Measured at seed 7: cornell-36 0.12 to 0.18 % (a 0.5 to 0.8 % bias
+# is detected with probability 0.9); median 8 x 8 tile 1.3 to 1.6 % (critical |z| 4.21: a
+# local bias of 7 to 9 %).
 CORNELL_SPP = {"uniform": 1024, "power": 512, "contribution": 32, "contribution-cdf": 32,
                "tree": 128, "ris-power": 128, "ris-tree": 64}
 CORNELL_MAX_REL_SE = 0.0022
-# many-1000 under 0.65 %. Median tile relative standard error (6 x 6 tiles): 3 % for uniform
-# and power: a tile detects a local bias of ~16 %.
+# many-1000: 0.25 to 0.49 % (a 1.1 to 2.2 % bias); median 6 x 6 tile 1.5 to 3.4 % (critical
+# |z| 4.14: a local bias of 8 to 18 %).
 MANY_SPP = {"uniform": 2048, "power": 512, "contribution": 16, "contribution-cdf": 16,
             "tree": 64, "ris-power": 128, "ris-tree": 128}
 MANY_MAX_REL_SE = 0.0065
@@ -108,6 +108,11 @@ def test_agrees_with_all_on_cornell_36(cornell, options):
 @pytest.mark.slow
 @pytest.mark.parametrize("options", ESTIMATORS, ids=NAMES)
 def test_agrees_with_all_on_1000_lights(many, options):
+    """`uniform` among 1000 lights of four decades of power is the heavy-tailed case: with
+    each tile's own variance, 13 of 40 correct 64-spp renders failed some tile (|z| 4 to 7);
+    with the pooled variance none of 40 did, nor any of 10 seeds at the spp below for any
+    estimator. A 3 % bias of the pmf (every pmf x 1.03 in select_one.cl) failed 8 of 8 seeds
+    for uniform and power (whole-image z -4.2 to -6.8). Power: see MANY_SPP."""
     name = NAMES[ESTIMATORS.index(options)]
     assert_same_expectation(_render(many, options, MANY_SPP[name], 7), many[2], tile=6,
                             max_rel_se=MANY_MAX_REL_SE)
