@@ -49,7 +49,8 @@ def test_first_compare_times_grow_with_the_budget(first_compare):
         assert setup["compile_seconds"] > 0 and setup["warmup_seconds"] > 0
         assert setup["compile_seconds"] + setup["warmup_seconds"] > 5 * pts[0]["wall_seconds"]
         first_rows = [r for r in rec["rows"] if r["estimator"] == name and r["budget"] == 1]
-        assert max(r["wall_seconds"] for r in first_rows) < pts[1]["wall_seconds"] * 3
+        # A compile inside a run would cost about 50x a warm 2-spp render; load spikes ~2x.
+        assert max(r["wall_seconds"] for r in first_rows) < pts[1]["wall_seconds"] * 10
 
 
 def _slopes_within(rec, key):
