@@ -77,12 +77,13 @@ def default_pass_size(scene: Scene, options: RenderOptions | str,
 
 
 @device_memory_errors("uploading the scene")
-def _upload(ctx, a: np.ndarray):
+def _upload(ctx, a: np.ndarray, writable: bool = False):
     import pyopencl as cl
     a = np.ascontiguousarray(a)
     if a.nbytes == 0:  # OpenCL refuses zero-size buffers
         a = np.zeros(1, a.dtype)
-    return cl.Buffer(ctx, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR, hostbuf=a)
+    access = cl.mem_flags.READ_WRITE if writable else cl.mem_flags.READ_ONLY
+    return cl.Buffer(ctx, access | cl.mem_flags.COPY_HOST_PTR, hostbuf=a)
 
 
 class DeviceScene:
@@ -145,8 +146,9 @@ class DeviceScene:
                          self.ctx)
         for n in missing:
             t0 = time.perf_counter()
+            writable = {p.name: p.writable for p in LIGHT_STRUCTURES[n].buffers}
             for k, a in build_structures(self.scene, [n], self.bvh).items():
-                self.buffers[k] = _upload(self.ctx, a)
+                self.buffers[k] = _upload(self.ctx, a, writable[k])
             self._built.add(n)
             self.structure_seconds[n] = time.perf_counter() - t0
 

@@ -1,9 +1,12 @@
 """Assembling and building the OpenCL program for one scene and one estimator.
 
-The program is the concatenation of the cl/ files a render needs, each preceded by a #line
-directive so compiler messages name our file and line; what the scene does not use (light
-types, estimators, integrators) is left out by -D flags. A program is cached per process by
-(device, source hash, flags); pyopencl and PoCL cache the binaries on disk by the same.
+The program is the header generated from the host's declarations (manylights.renderer.header:
+constants, stored structs, Scene, kernel parameters) followed by the cl/ files a render needs,
+each preceded by a #line directive so compiler messages name our file and line; what the
+scene does not use (light types, estimators, integrators) is left out by -D flags, and what
+an estimator adds comes from its registry row (Estimator.program_parts). A program is cached
+per process by (device, source hash, flags); pyopencl and PoCL cache the binaries on disk by
+the same.
 """
 
 from __future__ import annotations
