@@ -14,10 +14,12 @@ import pyopencl as cl
 import pytest
 
 from manylights.lights import registry as estimators
+from manylights.lights.structures import build_structures
+from manylights.renderer.layout import scene_initialiser
 from manylights.renderer.options import RenderOptions
-from manylights.renderer.passes import light_structures
 from manylights.renderer.program import device_options, render_program_spec
 from manylights.renderer.records import light_records
+from manylights.renderer.scene_params import scene_view
 from manylights.scene.model import LIGHT_PARALLELOGRAM, LIGHT_TRIANGLE, Lights, Scene, Sensor
 
 MIS_ESTIMATORS = sorted(n for n, e in estimators.REGISTRY.items() if e.mis)
@@ -26,29 +28,19 @@ KERNEL = """
 /* Work-item (k, j, l): shading point k, light sample j (u from us), light l. Writes the
  * light side's weight (per channel, from direct_from_light's value over the unweighted one),
  * the BSDF side's for the same direction, and the light strategy's density. */
-kernel void mis_weights(global const Light *lights, int num_lights, global const AliasEntry *alias,
-                        global const LightTreeNode *tree, global const ulong *trails,
-                        global float *cdf, global const float *points, global const float *us,
+kernel void mis_weights(@PARAMS@, global const float *points, global const float *us,
                         int num_u, global float *out)
 {
     int k = get_global_id(0), j = get_global_id(1), l = get_global_id(2);
     size_t item = ((size_t)k * num_u + j) * num_lights + l;
-    Scene s;
-    s.lights = lights;
-    s.num_lights = num_lights;
-    s.alias = alias;
-    s.tree = tree;
-    s.tree_trails = trails;
-    s.cdf = cdf + item * (size_t)(CDF_SCRATCH ? num_lights : 0);
-    s.num_triangles = 0;        /* nothing occludes */
-    s.num_emitter_triangles = 0;
+    Scene s = @FILL@;
     ShadingPoint sp;
     sp.p = vload3(0, points + 6 * k);
     sp.n = vload3(0, points + 6 * k + 3);
     sp.wo = sp.n;
     sp.albedo = (float3)(0.5f);
     sp.material = 0;
-    Counters counters = {0u, 0u, 0u};
+    Counters counters = {0};
     float2 u = vload2(j, us);
     float pmf = nee_light_pmf(&s, &sp, l);
     LightSample ls;
@@ -90,20 +82,26 @@ def mis_weights(ctx, sc, estimator, points, us):
     queue = cl.CommandQueue(ctx)
     spec = render_program_spec(sc, RenderOptions(estimator=estimator, mis=True))
     assert spec.has("MIS")
-    prg = cl.Program(ctx, spec.source() + '\n#line 1 "test-kernel"\n' + KERNEL).build(
+    structures = build_structures(sc, spec.structures)
+    # The lights and the estimator's structures; no triangles, so nothing occludes (the
+    # Scene's other fields are NULL and 0).
+    view = scene_view(["lights", "cdf", "num_lights"] + list(structures))
+    kernel = KERNEL.replace("@PARAMS@", view.c_params()).replace(
+        "@FILL@", scene_initialiser(view.params, "item"))
+    prg = cl.Program(ctx, spec.source() + '\n#line 1 "test-kernel"\n' + kernel).build(
         options=spec.options + device_options(ctx))
     mf = cl.mem_flags
     ro = mf.READ_ONLY | mf.COPY_HOST_PTR
-    structs = light_structures(sc, spec.structures)
-    dummy = np.zeros(1, np.int32)
-    bufs = [cl.Buffer(ctx, ro, hostbuf=np.ascontiguousarray(structs.get(n, dummy)))
-            for n in ("alias", "tree", "tree_trails")]
     k, j, n = len(points), len(us), len(sc.lights)
-    scratch = cl.Buffer(ctx, mf.READ_WRITE, 4 * (k * j * n * n if spec.has("CDF_SCRATCH") else 1))
+    values = {name: cl.Buffer(ctx, ro, hostbuf=np.ascontiguousarray(a))
+              for name, a in structures.items()}
+    values["lights"] = cl.Buffer(ctx, ro, hostbuf=light_records(sc.lights))
+    values["num_lights"] = n
+    values["cdf"] = cl.Buffer(ctx, mf.READ_WRITE,
+                              4 * (k * j * n * n if spec.has("CDF_SCRATCH") else 1))
     out = np.empty((k, j, n, 6), np.float32)
     bo = cl.Buffer(ctx, mf.WRITE_ONLY, out.nbytes)
-    prg.mis_weights(queue, (k, j, n), None, cl.Buffer(ctx, ro, hostbuf=light_records(sc.lights)),
-                    np.int32(n), *bufs, scratch,
+    prg.mis_weights(queue, (k, j, n), None, *view.args(values),
                     cl.Buffer(ctx, ro, hostbuf=np.ascontiguousarray(points, np.float32)),
                     cl.Buffer(ctx, ro, hostbuf=np.ascontiguousarray(us, np.float32)),
                     np.int32(j), bo)
