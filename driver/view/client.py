@@ -66,6 +66,7 @@ class ViewerClient:
                 self.texts.append(m)
                 if m["type"] == "state":
                     self.state = m
+                    self.status = m["status"]
                 elif m["type"] == "status":
                     self.status = m
                 elif m["type"] in ("ack", "error"):

@@ -37,6 +37,7 @@ from manylights.view.regions import (MAX_REGIONS, RegionSettings, check_region_i
 FRAME_SECONDS = 0.25
 PASSES_PER_FRAME = 4
 MAX_RUNS = 6           # runs whose curves are kept for the page's plot
+SHORT_RUN_SECONDS = 1.0
 MAX_POINTS = 5000      # points kept per run
 MAX_NAME = 40
 # Camera requests' bounds: radians per orbit request, image heights per pan, zoom factor.
@@ -430,11 +431,20 @@ class Session:
         self._emit({"type": "error", "message": message, "version": version})
 
     def _new_run(self, label: str) -> dict:
+        """A new run (a curve on the page's plot). A run cut short by another of the same
+        kind (the many small moves of one camera drag) is dropped, so that the runs kept
+        are worth comparing; the page is told which runs are kept."""
+        now = time.perf_counter()
         with self._cond:
             rid = self._runs[-1]["id"] + 1 if self._runs else 1
-            run = {"id": rid, "label": label, "t0": time.perf_counter(), "points": []}
+            if self._runs and self._runs[-1]["label"] == label \
+                    and now - self._runs[-1]["t0"] < SHORT_RUN_SECONDS:
+                self._runs.pop()
+            run = {"id": rid, "label": label, "t0": now, "points": []}
             self._runs.append(run)
             del self._runs[:-MAX_RUNS]
+            kept = [r["id"] for r in self._runs]
+        self._emit({"type": "runs", "runs": kept})
         return run
 
     def _publish(self, image: ProgressiveImage, target: Target, s: _Settings,

@@ -1,7 +1,7 @@
 """The viewer's page in a real browser: headless Chromium, driven over its DevTools protocol
 (tests/view/cdp.py), opens the page, waits for the first frame, switches the estimator,
-drags a rectangle with the mouse, gives the new region its own estimator, and the page's
-state and screenshots show the image and the overlay changed. Skips where no Chromium is
+drags a rectangle with the mouse, gives the new region its own estimator, shows the
+variance map, and the page's state and screenshots show the image and the overlay changed. Skips where no Chromium is
 installed (Debian: apt-get install chromium). MANYLIGHTS_VIEW_SCREENSHOTS=DIR keeps the
 screenshots there."""
 
@@ -39,7 +39,7 @@ def browser():
 
 def test_the_page_renders_switches_the_estimator_and_paints_a_rectangle(browser, viewer,
                                                                         tmp_path):
-    v = viewer("uniform", spp=1 << 12)   # still rendering while the test looks
+    v = viewer("uniform", spp=64)
     shots = Path(os.environ.get("MANYLIGHTS_VIEW_SCREENSHOTS", tmp_path))
     shots.mkdir(parents=True, exist_ok=True)
 
@@ -67,6 +67,12 @@ def test_the_page_renders_switches_the_estimator_and_paints_a_rectangle(browser,
             state = await b.evaluate("({errors: viewer.errors, sum: viewer.pixelSum, "
                                      "regions: viewer.state.regions, frames: viewer.frames})")
             await b.screenshot(shots / "view-painted.png")
+            await b.evaluate("(() => { const s = document.getElementById('layer'); "
+                             "s.value = 'variance'; s.dispatchEvent(new Event('change')); "
+                             "return true; })()")
+            await b.wait_for("document.getElementById('legend').textContent"
+                             ".includes('relative variance')")
+            await b.screenshot(shots / "view-variance.png")
             return first, state, (x, y, w, h)
         finally:
             await b.close()
@@ -81,9 +87,11 @@ def test_the_page_renders_switches_the_estimator_and_paints_a_rectangle(browser,
     ys, xs = np.nonzero(ids == 1)
     assert (xs.min(), xs.max(), ys.min(), ys.max()) == (8, 23, 8, 21)
     # Screenshots: the image area changed, and the region's border is drawn in yellow.
-    a, b = (read_png(shots / n) for n in ("view-first-frame.png", "view-painted.png"))
+    a, b, c = (read_png(shots / n) for n in ("view-first-frame.png", "view-painted.png",
+                                             "view-variance.png"))
     box = np.s_[int(y) + 2:int(y + h) - 2, int(x) + 2:int(x + w) - 2]
     assert np.abs(a[box].astype(int) - b[box].astype(int)).mean() > 1.0
+    assert np.abs(c[box].astype(int) - b[box].astype(int)).mean() > 10.0   # the variance map
     yellow = (b[box][..., 0] > 200) & (b[box][..., 1] > 200) & (b[box][..., 2] < 60)
     assert yellow.sum() > 100
     assert not ((a[box][..., 0] > 200) & (a[box][..., 1] > 200) & (a[box][..., 2] < 60)).any()

@@ -230,3 +230,97 @@ def test_the_camera_moves_and_the_view_is_saved_as_the_scenes_lookat(viewer, sce
     old, new = scene_file.read_text(), path.read_text()
     assert old.split("<transform", 1)[0] == new.split("<transform", 1)[0]
     assert old.split("</sensor>", 1)[1] == new.split("</sensor>", 1)[1]
+
+
+def test_relmse_against_a_reference_and_the_layers_a_page_asks_for(viewer, scene_file,
+                                                                   tmp_path):
+    ref_path = tmp_path / "ref.exr"
+    reference = manylights.render(scene_file, "tree", spp=32, seed=7)
+    reference.write(ref_path)
+    v = viewer("uniform", spp=8, reference=str(ref_path))
+
+    async def go():
+        async with ViewerClient(v.url) as c:
+            assert c.state["reference"] == str(ref_path)
+            await c.frame(lambda h: h["converged"])
+            assert set(c.layers) == {"rgb"}
+            errors = [h["relmse"] for h in c.frames]
+            n = len(c.frames)
+            await c.request({"type": "layers", "layers": ["variance", "spp"]})
+            await c.frame(after=n)   # the latest frame again, with them
+            return errors, {k: np.array(a) for k, a in c.layers.items()}
+    errors, layers = run(go())
+    assert all(e is not None and e > 0 for e in errors) and errors[-1] < errors[0]
+    ref = read_exr(ref_path)[0]
+    ref = np.stack([ref[c] for c in "RGB"], -1).astype(np.float64)
+    final = v.session.latest
+    assert errors[-1] == pytest.approx(float(np.mean((final.mean - ref) ** 2 / (ref ** 2 + 1e-2))))
+    assert set(layers) == {"rgb", "variance", "spp"}
+    assert np.array_equal(layers["spp"], np.full(40 * 30, 8, np.float32))
+    from manylights.selective.maps import relative_variance
+    assert np.array_equal(layers["variance"], relative_variance(
+        final.mean, final.variance).astype(np.float32).ravel())
+
+
+def test_exports_outside_the_scenes_folder_are_written_but_not_served(viewer, tmp_path):
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    v = viewer("uniform", spp=1, out_dir=str(elsewhere))
+
+    async def go():
+        async with ViewerClient(v.url) as c:
+            await c.frame(lambda h: h["converged"])
+            files = (await c.request({"type": "export", "name": "out"}))["files"]
+            async with aiohttp.ClientSession() as http:
+                url = f"http://127.0.0.1:{v.port}/files/out.toml?token={v.token}"
+                async with http.get(url) as r:
+                    return files, r.status
+    files, status = run(go())
+    assert status == 404
+    assert all(p.startswith(str(elsewhere)) for p in files.values())
+    assert (elsewhere / "out.toml").is_file() and (elsewhere / "out.exr").is_file()
+
+
+def test_an_error_while_rendering_is_shown_and_the_server_lives(viewer):
+    v = viewer("uniform", spp=2, device="no such device")
+
+    async def go():
+        async with ViewerClient(v.url) as c:
+            await c.wait(lambda: c.status and c.status["status"] == "error")
+            # Requests are still answered (the settings change; rendering cannot start).
+            ack = await c.request({"type": "region", "id": 0, "spp": 3})
+            return c.status["message"], ack
+    message, ack = run(go())
+    assert "no such device" in message and ack["version"] == 1
+
+
+def test_a_render_that_fails_is_reported_and_the_next_change_renders(viewer, monkeypatch):
+    from manylights.errors import ManylightsError
+    from manylights.view.progressive import ProgressiveImage
+    real = ProgressiveImage.renderer
+
+    def renderer(self, options):
+        if options.estimator == "power":
+            raise ManylightsError("the device ran out of memory building power")
+        if options.estimator == "tree":
+            raise RuntimeError("a bug")
+        return real(self, options)
+    monkeypatch.setattr(ProgressiveImage, "renderer", renderer)
+    v = viewer("uniform", spp=2)
+
+    async def go():
+        async with ViewerClient(v.url) as c:
+            await c.frame(lambda h: h["converged"])
+            seen = []
+            for est in ("power", "tree"):
+                await c.request({"type": "region", "id": 0, "options": {"estimator": est}})
+                await c.wait(lambda: c.status["status"] == "error")
+                seen.append(c.status["message"])
+                n = len(c.frames)
+                ack = await c.request({"type": "region", "id": 0,
+                                       "options": {"estimator": "uniform"}})
+                await c.frame(lambda h: h["converged"] and h["version"] == ack["version"],
+                              after=n)
+            return seen
+    power, tree = run(go())
+    assert "out of memory" in power and "RuntimeError: a bug" in tree
