@@ -2,24 +2,29 @@
 the "auto"-spp regions gets, round after round, decided without its own samples.
 
 Each round estimates every auto pixel's per-sample relative variance a_i as the mean over
-the pixels before it in scanline order (maps.causal_mean: the rows above within a radius
-and the pixels to its left): in the first round from the pilot (times the trial's ratio for
-a region whose estimator is not the pilot's), later from every pixel's samples so far (those
-of the same options where there are any). Levels of a_i / c_i (c_i: the seconds per sample
-of its region, measured) at the map's quantiles then share the round's part of the budget
-as sqrt(a / c) (allocation.allocate_levels), each pixel continuing from its own count. A
-budget in seconds is spent by the measured seconds per sample, with short passes, a stop
-after any pass that would end past the budget, and top-up rounds while time is left.
+its neighbours, the pixel itself left out (maps.held_out_mean): in the first round from the
+pilot (times the trial's ratio for a region whose estimator is not the pilot's), later from
+every pixel's samples so far (those of the same options where there are any). Levels of
+a_i / c_i (c_i: the seconds per sample of its region, measured) at the map's quantiles then
+share the round's part of the budget as sqrt(a / c) (allocation.allocate_levels), each
+pixel continuing from its own count. A budget in seconds is spent by the measured seconds
+per sample, with short passes, a stop after any pass that would end past the budget, and
+top-up rounds while time is left.
 
 Why held out: a pixel's count decided from its own samples (as the "own" scheme does) makes
 the count depend on the values it averages; a pixel whose first samples missed a rare
-bright path then looks converged, gets few samples and stays dark, so the image is biased
-low. Here pixel i's count depends on the pixels before it, whose counts depend on pixels
-before them, and so on: never on pixel i's samples. What still sees every pixel is a few
+bright path looks converged, gets few samples and stays dark, so the image is biased low
+(measured: benchmarks/selective_benefit.py, tests/selective/test_heldout.py). Here the map
+and the first round depend on the pilot's samples of other pixels only, the pilot's counts
+being fixed: a pixel's count is independent of its samples, so its mean is unbiased. A later
+round reads the neighbours' samples so far, and their counts came from the first round, in
+which this pixel's pilot samples took part (1/24 of each neighbour's estimate): the count
+depends on the pixel's own samples only through how many samples its neighbours have, which
+changes the noise of their variance estimates but not their expectation; a second-order
+dependence, which the tests bound by measurement. What sees every pixel besides are a few
 numbers pooled over whole levels and regions (the quantile cuts, the budget's scale, each
-region's estimator, chosen from the trial's own samples, and its cost), to which one pixel
-contributes about 1/(pixels of a level). Every pixel is still bit for bit the pixel of a
-full render with its options and final count.
+region's estimator, chosen on the trial's own samples, and its cost). Every pixel is still
+bit for bit the pixel of a full render with its options and final count.
 """
 
 from __future__ import annotations
@@ -34,7 +39,7 @@ from manylights.renderer.progress import Progress
 from manylights.selective.allocation import allocate_levels
 from manylights.selective.clock import Clock, Phase
 from manylights.selective.jobs import Job, job_pass_size, render_jobs
-from manylights.selective.maps import causal_mean, relative_variance
+from manylights.selective.maps import held_out_mean, relative_variance
 from manylights.selective.pilot import Pilot, held_out_smooth
 from manylights.selective.plan import Plan
 
@@ -45,6 +50,10 @@ MAX_TOP_UPS = 4
 # A region's seconds per sample are measured on its own passes once they have rendered at
 # least this many samples per pixel of it (before that, the trial's or the pilot's).
 MEASURED_SPP = 2
+# The later rounds' neighbourhood radius (maps.held_out_mean): the 8 pixels around, each
+# with far more samples than the pilot's (a wider one blurs the pixel-level detail that the
+# allocation's gain depends on).
+LATER_RADIUS = 1
 
 
 @dataclass
@@ -112,7 +121,7 @@ def run_rounds(plan: Plan, regions: list[AutoRegion], fixed: list[Job], acc: Acc
     floor = np.array([floor_of[r.rid] for r in regions], np.int64)[region_of]
     ratio = np.array([r.ratio for r in regions], np.float64)[region_of]
     first_estimate = held_out_smooth(pilot.per_sample_relvar.reshape(h, w),
-                                     vm.smooth + 1).ravel()[pixels] * ratio
+                                     max(vm.smooth, 1)).ravel()[pixels] * ratio
     fixed_samples = sum((j.spp - j.start) * len(j.pixels) for j in fixed)
     fixed_seconds = sum((j.spp - j.start) * len(j.pixels) * _job_cost(j, pilot) for j in fixed)
     budget_samples = plan.budget * num_pixels if not timed else None
@@ -142,7 +151,7 @@ def run_rounds(plan: Plan, regions: list[AutoRegion], fixed: list[Job], acc: Acc
                         - sum(j.rendered() for jl in jobs_by_region.values() for j in jl))
             share = left / max(vm.rounds - r + 1, 1)
             a = first_estimate if r == 1 else _estimate(acc, pixels, counts, group, inside,
-                                                        first_estimate, vm.refine_smooth + 1,
+                                                        first_estimate, LATER_RADIUS,
                                                         h, w)
             key = a / np.maximum(c, 1e-30)
             cuts = np.quantile(key, list(vm.quantiles)) if len(key) else np.zeros(0)
@@ -155,18 +164,9 @@ def run_rounds(plan: Plan, regions: list[AutoRegion], fixed: list[Job], acc: Acc
                 target = allocate_levels(level, a, c, base, rest, c if timed else None)
             new = []
             for k, (reg, span) in enumerate(zip(regions, spans)):
-                have, want = counts[span], target[span]
-                sel = want > have
-                if not sel.any():
-                    continue
-                px = reg.pixels[sel]       # still in tile order
-                ranges = np.column_stack([have[sel], want[sel]]).astype(np.uint32)
-                size = clock.pass_size(len(px), cost[k], job_pass_size(reg.renderer, px,
-                                                                      pass_size))
-                job = Job(reg.rid, reg.renderer, px, int((want[sel] - have[sel]).max()),
-                          reg.seed, size, ranges=ranges)
-                new.append(job)
-                jobs_by_region[k].append(job)
+                for job in _jobs(reg, counts[span], target[span], cost[k], clock, pass_size):
+                    new.append(job)
+                    jobs_by_region[k].append(job)
         now = new + (fixed if r == 1 else [])
         t0 = clock.elapsed()
         out = render_jobs(now, acc, bar=bar, bar_at=done_samples + samples, should_stop=stop)
@@ -197,6 +197,29 @@ def run_rounds(plan: Plan, regions: list[AutoRegion], fixed: list[Job], acc: Acc
     return Rounds(partial, all_jobs, records, samples, budget_stop)
 
 
+def _jobs(reg: AutoRegion, have: np.ndarray, want: np.ndarray, seconds_per_sample: float,
+          clock: Clock, pass_size: int | None) -> list[Job]:
+    """A round's jobs for one region: each pixel from its count `have` to `want`, the
+    pixels grouped by how many samples they add (within a factor of 2), so that a pass
+    (one sample range for all its pixels) finds most of its pixels still rendering rather
+    than a few with the longest ranges."""
+    add = want - have
+    sel = add > 0
+    if not sel.any():
+        return []
+    octave = np.floor(np.log2(np.maximum(add, 1))).astype(np.int64)
+    jobs = []
+    for o in np.unique(octave[sel]):
+        part = sel & (octave == o)
+        px = reg.pixels[part]          # still in tile order
+        ranges = np.column_stack([have[part], want[part]]).astype(np.uint32)
+        size = clock.pass_size(len(px), seconds_per_sample,
+                               job_pass_size(reg.renderer, px, pass_size))
+        jobs.append(Job(reg.rid, reg.renderer, px, int(add[part].max()), reg.seed, size,
+                        ranges=ranges))
+    return jobs
+
+
 def _estimate(acc: Accumulator, pixels: np.ndarray, counts: np.ndarray, group: np.ndarray,
               inside: np.ndarray, prior: np.ndarray, radius: int, h: int, w: int) -> np.ndarray:
     """Each auto pixel's a_i for a later round: the causal mean of the per-sample relative
@@ -208,13 +231,13 @@ def _estimate(acc: Accumulator, pixels: np.ndarray, counts: np.ndarray, group: n
     img[pixels] = a
     measured = np.zeros(h * w, bool)
     measured[pixels] = counts >= 2
-    any_mean, any_count = causal_mean(img.reshape(h, w), radius, measured.reshape(h, w))
+    any_mean, any_count = held_out_mean(img.reshape(h, w), radius, measured.reshape(h, w))
     out = np.where(any_count.ravel()[pixels] > 0, any_mean.ravel()[pixels], prior)
     for g in np.unique(group):
         valid = np.zeros(h * w, bool)
         valid[pixels[group == g]] = True
         valid &= measured
-        m, n = causal_mean(img.reshape(h, w), radius, valid.reshape(h, w))
+        m, n = held_out_mean(img.reshape(h, w), radius, valid.reshape(h, w))
         sel = group == g
         m, n = m.ravel()[pixels[sel]], n.ravel()[pixels[sel]]
         out[sel] = np.where(n > 0, m, out[sel])

@@ -184,11 +184,12 @@ def relative_variance(mean: np.ndarray, variance: np.ndarray) -> np.ndarray:
     return (variance / (mean * mean + REL_EPSILON)).mean(axis=-1)
 
 
-def box_filter(a: np.ndarray, radius: int) -> np.ndarray:
-    """Mean over the (2r+1)^2 neighbourhood, the image edge clamped."""
+def box_filter(a: np.ndarray, radius: int, edge: str = "clamp") -> np.ndarray:
+    """Mean over the (2r+1)^2 neighbourhood, the image edge clamped (`edge` "zero": the
+    outside counts as zeros)."""
     if radius <= 0:
         return a
-    p = np.pad(a, radius, mode="edge")
+    p = np.pad(a, radius, mode="edge" if edge == "clamp" else "constant")
     c = p.cumsum(0).cumsum(1)
     c = np.pad(c, ((1, 0), (1, 0)))
     k = 2 * radius + 1
@@ -197,43 +198,21 @@ def box_filter(a: np.ndarray, radius: int) -> np.ndarray:
     return s / (k * k)
 
 
-def causal_mean(a: np.ndarray, radius: int, valid: np.ndarray | None = None
-                ) -> tuple[np.ndarray, np.ndarray]:
-    """Per pixel, the mean of `a` over the pixels before it in scanline order within
-    `radius`: the rows y - radius .. y - 1 (columns x - radius .. x + radius) and, in its
-    own row, x - radius .. x - 1; only pixels where `valid` (default all), never the pixel
-    itself. Also how many pixels each mean is over (0: none; the mean is then 0).
-
-    A decision taken for each pixel from this mean depends only on pixels earlier in the
-    scan, whose own decisions depend only on pixels earlier still: no pixel's samples
-    ever decide how many samples it gets, in any round (held-out decisions)."""
+def held_out_mean(a: np.ndarray, radius: int, valid: np.ndarray | None = None
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Per pixel, the mean of `a` over its (2 radius + 1)^2 neighbourhood without the pixel
+    itself, over the pixels where `valid` (default all); also how many pixels each mean is
+    over (0: none, the mean is then 0). What held-out decisions see of a pixel: its
+    neighbours, never its own samples."""
     a = np.asarray(a, np.float64)
     h, w = a.shape
     ok = np.ones((h, w), bool) if valid is None else np.asarray(valid, bool)
     if radius <= 0:
         return np.zeros((h, w)), np.zeros((h, w), np.int64)
-    r = radius
+    k = (2 * radius + 1) ** 2
     v = np.where(ok, a, 0.0)
-
-    def sums(x):
-        # Integral image with a zero row and column in front: S[y, x] = sum of x[:y, :x].
-        s = np.zeros((h + 1, w + 1), x.dtype)
-        s[1:, 1:] = x.cumsum(0).cumsum(1)
-        return s
-
-    def rect(s, y0, y1, x0, x1):
-        # Sum over rows y0..y1-1, columns x0..x1-1 (arrays, clipped to the image).
-        y0, y1 = np.clip(y0, 0, h), np.clip(y1, 0, h)
-        x0, x1 = np.clip(x0, 0, w), np.clip(x1, 0, w)
-        return s[y1, x1] - s[y0, x1] - s[y1, x0] + s[y0, x0]
-
-    ys, xs = np.mgrid[0:h, 0:w]
-    out = []
-    for s in (sums(v), sums(ok.astype(np.int64))):
-        above = rect(s, ys - r, ys, xs - r, xs + r + 1)
-        left = rect(s, ys, ys + 1, xs - r, xs)
-        out.append(above + left)
-    total, count = out
+    total = box_filter(v, radius, "zero") * k - v
+    count = np.rint(box_filter(ok.astype(np.float64), radius, "zero") * k).astype(np.int64) - ok
     mean = np.divide(total, count, out=np.zeros((h, w)), where=count > 0)
     return mean, count
 

@@ -29,7 +29,7 @@ from manylights.selective.allocation import (Trial, choice_flip_rate, choose_est
                                              trial_pixels)
 from manylights.selective.clock import Clock, Phase
 from manylights.selective.jobs import Job, Renderers, job_pass_size, render_jobs
-from manylights.selective.maps import box_filter, causal_mean, id_dtype, relative_variance
+from manylights.selective.maps import box_filter, held_out_mean, id_dtype, relative_variance
 from manylights.selective.plan import Plan
 
 # After its probe, each candidate renders the rest of its trial pixels in this many chunks,
@@ -203,9 +203,9 @@ def _trial(plan: Plan, scene: Scene, default: RenderOptions, renderers: Renderer
 
 
 def held_out_smooth(values: np.ndarray, radius: int) -> np.ndarray:
-    """maps.causal_mean of `values` (H, W) over `radius`, the whole image's mean where a
-    pixel has no pixel before it (the first one): what held-out decisions see of a pixel."""
-    mean, count = causal_mean(values, radius)
+    """maps.held_out_mean of `values` (H, W) over `radius` (the whole image's mean for an
+    image of one pixel): what held-out decisions see of a pixel."""
+    mean, count = held_out_mean(values, radius)
     return np.where(count > 0, mean, float(np.mean(values)))
 
 
@@ -277,7 +277,7 @@ def variance_pilot(scene: Scene, plan: Plan, base: RenderOptions, renderers: Ren
     with Phase(clock, "map"):
         relvar_flat = relative_variance(*pilot_acc.mean_and_variance())
         if vm.held_out:
-            smoothed = held_out_smooth(relvar_flat.reshape(h, w), vm.smooth + 1)
+            smoothed = held_out_smooth(relvar_flat.reshape(h, w), max(vm.smooth, 1))
         else:
             smoothed = box_filter(relvar_flat.reshape(h, w), vm.smooth)
         cuts = np.quantile(smoothed, list(vm.quantiles))

@@ -101,9 +101,10 @@ class VarianceMap:
     keeps its region and estimator: only its sample count changes.
 
     `decisions`: "held-out" (the default) decides every pixel's region and sample counts from
-    the pixels before it in scanline order only (maps.causal_mean), never from its own
-    samples, and runs the trial on samples of its own (another seed) that the image does not
-    use; so no pixel's samples decide how many samples it gets, and its mean is unbiased.
+    its neighbours' samples, the pixel itself left out (maps.held_out_mean), and runs the
+    trial on samples of its own (another seed) that the image does not use; so a pixel's own
+    samples do not decide how many samples it gets (manylights.selective.heldout says how
+    far that holds after the first round), and its mean is unbiased.
     "own" is the scheme before it: the pilot's map and every later round from each pixel's
     own samples (smoothed with its neighbours'), biased low where rare bright samples decide
     (benchmarks/selective_benefit.py measures it); kept to measure that bias against.
