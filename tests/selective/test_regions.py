@@ -146,8 +146,13 @@ def test_shipped_plans_load():
     assert set(var.regions) == set(range(var.map.num_regions))
     assert all(r.spp == "auto" for r in var.regions.values())
     assert all(r.estimator == "auto" for r in var.regions.values())
-    assert var.map.candidate_options(var.default_options())[0] == RenderOptions("power")
-    assert var.map.candidate_options(var.default_options())[2].candidates == 4
+    # "registry": every registered estimator, in the registry's order, then RIS 2 and 4.
+    from manylights.lights.registry import REGISTRY
+    cands = var.map.candidate_options(var.default_options())
+    assert [o.estimator for o in cands[:len(REGISTRY)]] == list(REGISTRY)
+    assert RenderOptions("power") in cands and RenderOptions("tree") in cands
+    assert [o.candidates for o in cands[len(REGISTRY):]] == [2, 4]
+    assert var.map.decisions == "held-out" and var.map.trial_share == 0.05
 
 
 def write_plan(tmp_path, text, name="plan.toml"):
