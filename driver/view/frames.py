@@ -29,7 +29,7 @@ def make_frame(image: ProgressiveImage, target: Target, camera: Camera, *, numbe
                run: dict, version: int, t: float, loop, seconds: float,
                reference: np.ndarray | None) -> Frame:
     """The frame of `image` after a frame's pass loop `loop` (a LoopResult) of `seconds`,
-    `t` seconds into `run`. relMSE is measured only while the camera is the scene file's
+    when `run` has rendered for `t` seconds. relMSE is measured only while the camera is the scene file's
     (the reference's)."""
     from manylights.selective.maps import relative_variance
     mean, var, samples = image.image()

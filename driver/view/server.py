@@ -81,6 +81,12 @@ class _Page:
                                       {"ids": (ids.astype("u1").tobytes(), "u8")}))
 
     async def send_loop(self) -> None:
+        try:
+            await self._send_all()
+        except (ConnectionError, RuntimeError):   # the page went away mid-send
+            pass
+
+    async def _send_all(self) -> None:
         ws = self.ws
         while not ws.closed:
             await self.ready.wait()
@@ -179,7 +185,7 @@ class ViewerServer:
         session = self.session
         self.pages.add(p)
         session.add_listener(p)
-        p.push(session.state())
+        p.push(session.state(runs=True))
         p.push_regions(session.ids())
         latest = session.latest
         if latest is not None:

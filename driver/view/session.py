@@ -89,6 +89,7 @@ class Session:
                             np.zeros((self.height, self.width), np.uint8), camera,
                             label=_describe(opts))
         self._cond = threading.Condition()
+        self._requests = threading.Lock()
         self._listeners: set = set()
         self._clients = 0
         self._paused = False
@@ -151,8 +152,9 @@ class Session:
         with self._cond:
             return self._s.ids
 
-    def state(self) -> dict:
-        """What the page shows of the settings (JSON)."""
+    def state(self, runs: bool = False) -> dict:
+        """What the page shows of the settings (JSON); with `runs`, the kept runs' curves
+        too (what a page that connects has not seen)."""
         from manylights.lights.registry import REGISTRY
         with self._cond:
             s = self._s
@@ -168,7 +170,7 @@ class Session:
                 "integrators": ["direct", "path"], "scene_integrator": self.scene.integrator,
                 "max_regions": MAX_REGIONS,
                 "runs": [{"id": r["id"], "label": r["label"], "points": list(r["points"])}
-                         for r in self._runs],
+                         for r in self._runs] if runs else None,
                 "status": dict(self._status), "device": self.device_info,
                 "out_dir": str(self.out_dir),
             }
@@ -189,7 +191,8 @@ class Session:
         if handler is None:
             raise ManylightsError(f"unknown request type '{kind}' "
                                   f"(known: {', '.join(sorted(_HANDLERS))})")
-        return handler(self, msg) or {}
+        with self._requests:   # one at a time: a handler reads the settings, then changes them
+            return handler(self, msg) or {}
 
     def _change(self, label: str, **changes) -> dict:
         """Apply `changes` to the settings as a new version and wake the render thread."""
@@ -407,6 +410,7 @@ class Session:
                 t0 = time.perf_counter()
                 out = image.render(jobs, should_stop=lambda: self._interrupted(s.version))
                 seconds = time.perf_counter() - t0
+                run["seconds"] += seconds
                 if out.partial and self._changed(s.version):
                     continue   # stopped for new settings: the next frame shows them
                 self._publish(image, target, s, camera, run, out, seconds)
@@ -440,7 +444,9 @@ class Session:
             if self._runs and self._runs[-1]["label"] == label \
                     and now - self._runs[-1]["t0"] < SHORT_RUN_SECONDS:
                 self._runs.pop()
-            run = {"id": rid, "label": label, "t0": now, "points": []}
+            # seconds: the run's render time so far (what its curve is plotted against;
+            # time paused, idle or converged does not count).
+            run = {"id": rid, "label": label, "t0": now, "seconds": 0.0, "points": []}
             self._runs.append(run)
             del self._runs[:-MAX_RUNS]
             kept = [r["id"] for r in self._runs]
@@ -451,7 +457,7 @@ class Session:
                  camera: Camera, run: dict, out, seconds: float) -> None:
         self.frames += 1
         frame = make_frame(image, target, camera, number=self.frames, run=run,
-                           version=s.version, t=time.perf_counter() - run["t0"], loop=out,
+                           version=s.version, t=run["seconds"], loop=out,
                            seconds=seconds, reference=self.reference)
         h = frame.header
         with self._cond:

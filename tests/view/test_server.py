@@ -64,7 +64,16 @@ def test_a_request_without_the_token_is_refused(viewer):
     assert v.session.frames == 0   # no page was connected: nothing rendered
 
 
-def test_frames_stream_in_and_switching_the_estimator_restarts(viewer, scene_file):
+def test_frames_stream_in_and_switching_the_estimator_restarts(viewer, scene_file,
+                                                              monkeypatch):
+    from manylights.renderer import passes
+    built = []
+    real = passes.Renderer.__init__
+
+    def counting(self, scene, options="uniform", *a, **kw):
+        built.append(options.estimator)
+        real(self, scene, options, *a, **kw)
+    monkeypatch.setattr(passes.Renderer, "__init__", counting)
     v = viewer("uniform", spp=6)
 
     async def go():
@@ -83,8 +92,16 @@ def test_frames_stream_in_and_switching_the_estimator_restarts(viewer, scene_fil
             last = await c.frame(lambda h: h["converged"] and h["run"] == 2, after=n)
             assert c.frames[-1] is last
             assert c.state["regions"]["0"]["options"]["estimator"] == "power"
-            return uniform, rgb_of(c).copy()
+            power = rgb_of(c).copy()
+            # Back to uniform: its Renderer is kept, so nothing is built again.
+            ack = await c.request({"type": "region", "id": 0,
+                                   "options": {"estimator": "uniform"}})
+            await c.frame(lambda h: h["converged"] and h["version"] == ack["version"])
+            assert np.array_equal(rgb_of(c), uniform)
+            return uniform, power
     uniform, power = run(go())
+    assert built == ["uniform", "power"]
+    monkeypatch.undo()
     for est, img in (("uniform", uniform), ("power", power)):
         ref = manylights.render(scene_file, est, spp=6, seed=0)
         assert np.array_equal(img, ref.rgb.astype(np.float32)), est
