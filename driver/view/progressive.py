@@ -26,6 +26,11 @@ from manylights.view.regions import RegionSettings
 _FIELDS = ("sum", "sum_sq", "count")
 
 
+def learns(options) -> bool:
+    from manylights.lights.registry import get
+    return get(options.estimator).learns
+
+
 @dataclass(frozen=True)
 class Target:
     """What the image should be: the region map (never changed in place), each region's
@@ -53,6 +58,7 @@ class ProgressiveImage:
         self.renderers: dict = {}              # every Renderer made, by options
         self._groups_of = None
         self._groups = {}
+        self._applied: dict = {}                 # the regions' pixels when last applied
 
     def renderer(self, options) -> Renderer:
         r = self.renderers.get(options)
@@ -86,6 +92,15 @@ class ProgressiveImage:
         flat = t.ids.ravel()
         want = lut[flat]
         stale = (self.owner != want) | (self.next > cap[flat])
+        groups = self.groups(t.ids)
+        for rid, pixels in groups.items():
+            # An estimator that learns keeps one state per render of a pixel list (Renderer
+            # and manylights.lights.learned): its region is rendered whole, every pixel from
+            # sample 0 together, so that the state is that of a render of the region.
+            if learns(t.table[rid].options) and (
+                    stale[pixels].any() or not np.array_equal(pixels, self._applied.get(rid))):
+                stale[pixels] = True
+        self._applied = groups
         n = int(stale.sum())
         if n:
             for name in _FIELDS:
@@ -111,8 +126,10 @@ class ProgressiveImage:
             for start in np.unique(nxt[need]):
                 sub = np.ascontiguousarray(pixels[need & (nxt == start)])
                 size = job_pass_size(r, sub, None)
-                jobs.append(Job(rid, r, sub, level, t.seed, min(size, pass_size or size),
-                                start=int(start)))
+                size = min(size, pass_size or size)
+                if learns(s.options):
+                    size = level - int(start)   # one pass: a stop never splits the region
+                jobs.append(Job(rid, r, sub, level, t.seed, size, start=int(start)))
         return jobs
 
     def render(self, jobs: list[Job], should_stop=None) -> LoopResult:

@@ -95,3 +95,32 @@ def test_a_moved_camera_renders_the_moved_scene(scene):
         assert not np.array_equal(ref.rgb, full(replace(scene, sensor=sensor0), "tree", 3).rgb)
     finally:
         scene.sensor = sensor0
+
+
+def test_a_region_that_learns_is_rendered_whole_as_the_selective_renderer_does(scene):
+    from manylights.lights.registry import REGISTRY
+    learning = sorted(n for n, e in REGISTRY.items() if e.learns)
+    if not learning:
+        pytest.skip("no estimator that learns is registered")
+    from manylights.selective.plan import Plan, Region
+    from manylights.selective.render import render_selective
+    ds = DeviceScene(scene)
+    img = ProgressiveImage(ds)
+    h, w = scene.sensor.height, scene.sensor.width
+    table = {0: RegionSettings(RenderOptions("uniform"), 4),
+             1: RegionSettings(RenderOptions(learning[0]), 9)}
+    first = paint_rect(np.zeros((h, w), np.uint8), 1, 2, 2, 22, 20)
+    t = Target(first, table, SEED, 0)
+    img.apply(t)
+    img.render(img.jobs(t, 4, pass_size=1), should_stop=lambda: True)   # stopped at once
+    ids = paint_rect(first, 0, 2, 2, 8, 8)   # the learning region loses some pixels
+    t = Target(ids, table, SEED, 0)
+    assert img.apply(t) == int((ids == 1).sum()) + int(((first == 1) & (ids == 0)).sum())
+    while not img.converged(t):
+        img.render(img.jobs(t, 2, pass_size=1),
+                   should_stop=lambda: True)   # a stop after every pass
+    ref = render_selective(scene, Plan([Region(0, estimator="uniform", spp=4),
+                                        Region(1, estimator=learning[0], spp=9)], map=ids),
+                           seed=SEED, device_scene=ds)
+    mean = img.image()[0]
+    assert np.array_equal(mean, ref.mean)
