@@ -49,6 +49,10 @@ def test_a_request_without_the_token_is_refused(viewer):
             with pytest.raises(aiohttp.WSServerHandshakeError) as e:
                 await http.ws_connect(f"ws://127.0.0.1:{v.port}/ws?token=wrong")
             assert e.value.status == 403
+            with pytest.raises(aiohttp.WSServerHandshakeError) as e:   # another site's page
+                await http.ws_connect(f"ws://127.0.0.1:{v.port}/ws?token={v.token}",
+                                      headers={"Origin": "http://elsewhere.example"})
+            assert e.value.status == 403
             async with http.get(v.url) as r:
                 assert r.status == 200 and "manylights view" in await r.text()
                 assert "http://" not in (await r.text()).split("<script>", 1)[1].split(
