@@ -123,6 +123,7 @@ def render(scene, /, estimator="tree", spp: int | None = 16, seed: int = 0, *,
            integrator: str | None = None, max_depth: int | None = None, mis: bool = True,
            candidates: int = 8, ris_source: str = "power", shadow_rays: int = 1,
            regions=None, adaptive: float | None = None, pilot_spp: int = 8,
+           time_budget: float | None = None,
            device: str | None = None, progress: bool = False, pass_size: int | None = None,
            cluster: str | None = None, should_stop=None, accumulator=None,
            start_sample: int = 0) -> Result:
@@ -134,7 +135,7 @@ def render(scene, /, estimator="tree", spp: int | None = 16, seed: int = 0, *,
     - regions: a selective render's plan (a Plan, or a plan file), its regions' defaults
       being these options and spp;
     - adaptive: a target relative error; after a pilot of `pilot_spp` samples, pixels above
-      it get more, up to `spp`;
+      it get more, up to `spp`; time_budget: seconds it may render for (start-up apart);
     - device: an OpenCL device whose 'platform: name' contains this; progress: a progress
       bar; pass_size: samples per pixel per pass; cluster: 'local[:N]' or 'tcp://HOST:PORT'
       to render the passes on a Dask cluster (plain renders only);
@@ -169,7 +170,7 @@ def render(scene, /, estimator="tree", spp: int | None = 16, seed: int = 0, *,
     elif adaptive is not None:
         from manylights.selective.adaptive import render_adaptive
         out = render_adaptive(scene, adaptive, opts, pilot_spp=pilot_spp, max_spp=spp,
-                              **common)
+                              time_budget=time_budget, **common)
         region = out.region
     elif cluster:
         from manylights.renderer.distributed import render_distributed

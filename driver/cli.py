@@ -78,6 +78,8 @@ def cmd_render(args) -> int:
         raise ManylightsError("give --regions or --adaptive, not both")
     if args.cluster and (args.regions or args.adaptive is not None):
         raise ManylightsError("--cluster renders plain renders only (not --regions or --adaptive)")
+    if args.time_budget is not None and args.adaptive is None:
+        raise ManylightsError("--time-budget is for --adaptive (a plan sets budget_seconds)")
     if args.png_overlay and not (args.regions or args.adaptive is not None):
         raise ManylightsError("--png-overlay draws region borders: it needs --regions or --adaptive")
     resume = {}
@@ -96,6 +98,7 @@ def cmd_render(args) -> int:
     stop.install()
     result = api.render(scene, options, args.spp, args.seed,
                         regions=plan, adaptive=args.adaptive, pilot_spp=args.pilot_spp,
+                        time_budget=args.time_budget,
                         device=args.device, progress=not args.quiet,
                         pass_size=args.pass_size, cluster=args.cluster, should_stop=stop,
                         **resume)
@@ -232,6 +235,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--adaptive", type=float, metavar="TARGET",
                    help="adaptive sampling: after a pilot, more samples (up to --spp) only where "
                         "the estimated relative error is above TARGET")
+    r.add_argument("--time-budget", type=float, metavar="SECONDS",
+                   help="--adaptive: render for this many seconds (start-up apart), up to --spp "
+                        "if given, by the measured seconds per sample")
     r.add_argument("--pilot-spp", type=int, default=8,
                    help="--adaptive: samples per pixel of the pilot (default: 8)")
     r.add_argument("--png-overlay", action="store_true",

@@ -184,12 +184,11 @@ def relative_variance(mean: np.ndarray, variance: np.ndarray) -> np.ndarray:
     return (variance / (mean * mean + REL_EPSILON)).mean(axis=-1)
 
 
-def box_filter(a: np.ndarray, radius: int, edge: str = "clamp") -> np.ndarray:
-    """Mean over the (2r+1)^2 neighbourhood, the image edge clamped (`edge` "zero": the
-    outside counts as zeros)."""
+def box_filter(a: np.ndarray, radius: int) -> np.ndarray:
+    """Mean over the (2r+1)^2 neighbourhood, the image edge clamped."""
     if radius <= 0:
         return a
-    p = np.pad(a, radius, mode="edge" if edge == "clamp" else "constant")
+    p = np.pad(a, radius, mode="edge")
     c = p.cumsum(0).cumsum(1)
     c = np.pad(c, ((1, 0), (1, 0)))
     k = 2 * radius + 1
@@ -209,10 +208,18 @@ def held_out_mean(a: np.ndarray, radius: int, valid: np.ndarray | None = None
     ok = np.ones((h, w), bool) if valid is None else np.asarray(valid, bool)
     if radius <= 0:
         return np.zeros((h, w)), np.zeros((h, w), np.int64)
-    k = (2 * radius + 1) ** 2
-    v = np.where(ok, a, 0.0)
-    total = box_filter(v, radius, "zero") * k - v
-    count = np.rint(box_filter(ok.astype(np.float64), radius, "zero") * k).astype(np.int64) - ok
+    # The neighbours added one offset at a time, never the pixel: its own value takes no
+    # part in its mean, not even as a rounding error of a sum it was subtracted from.
+    r = radius
+    v = np.pad(np.where(ok, a, 0.0), r)
+    n = np.pad(ok.astype(np.int64), r)
+    total = np.zeros((h, w))
+    count = np.zeros((h, w), np.int64)
+    for dy in range(-r, r + 1):
+        for dx in range(-r, r + 1):
+            if dy or dx:
+                total += v[r + dy:r + dy + h, r + dx:r + dx + w]
+                count += n[r + dy:r + dy + h, r + dx:r + dx + w]
     mean = np.divide(total, count, out=np.zeros((h, w)), where=count > 0)
     return mean, count
 

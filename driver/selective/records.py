@@ -42,6 +42,7 @@ def jobs_record(jobs) -> dict:
     return {"kernel_seconds": sum(j.tally.kernel_seconds for j in jobs),
             "seconds": sum(j.tally.seconds for j in jobs),
             "shadow_rays_traced": sum(j.tally.shadow_rays for j in jobs),
+            "shadow_rays_blocked": sum(j.tally.shadow_rays_blocked for j in jobs),
             "passes": sum(j.tally.passes for j in jobs)}
 
 
@@ -51,6 +52,7 @@ def metadata(scene: Scene, ds: DeviceScene, renderers: list[Renderer], records: 
     rendered = [r for r in records if r["kind"] == "render" and r["pixels"]]
     kernel = sum(r["kernel_seconds"] for r in records)
     rays = sum(r["shadow_rays_traced"] for r in records)
+    blocked = sum(r.get("shadow_rays_blocked", 0) for r in records)
     samples = int(acc.count.sum())
     counts = acc.count
     h, w = scene.sensor.height, scene.sensor.width
@@ -72,6 +74,8 @@ def metadata(scene: Scene, ds: DeviceScene, renderers: list[Renderer], records: 
         "samples_per_second": samples / wall if wall > 0 else 0.0,
         "shadow_rays": rays,
         "shadow_rays_per_second": rays / wall if wall > 0 else 0.0,
+        "shadow_rays_blocked": blocked,
+        "visible_share": 1.0 - blocked / rays if rays else None,
         "nonfinite_samples": acc.nonfinite,
         "device": str(ds.device_info),
         "device_version": ds.device_info.version,

@@ -5,7 +5,9 @@ import numpy as np
 import pytest
 
 from manylights.selective.allocation import (MIN_TRIAL_PIXELS, Trial, allocate, allocate_levels,
-                                   choose_estimators, option_label, tile_order, trial_pixels)
+                                             allocation_gain, choice_flip_rate,
+                                             choose_estimators, neyman_bound, option_label,
+                                             tile_order, trial_pixels)
 from manylights.renderer.options import RenderOptions
 
 
@@ -161,3 +163,61 @@ def test_allocate_levels_spends_the_samples_as_sqrt_a_over_c():
                          np.array([1, 1]), 298)
     assert abs(t3[0] / t3[1] - 2) < 0.05
     assert np.array_equal(allocate_levels(level, a, c, counts, 0), counts)
+
+
+def test_neyman_allocation_reaches_the_bound_and_nothing_beats_it():
+    rng = np.random.default_rng(2)
+    a = rng.lognormal(0, 1.5, 500)
+    c = rng.uniform(0.5, 2.0, 500)
+    bound = neyman_bound(a, c)
+    assert bound == pytest.approx(a.sum() * c.sum() / np.sqrt(a * c).sum() ** 2)
+    # Uniform gains nothing; samples in proportion to sigma / sqrt(c) gain the bound.
+    assert allocation_gain(a, c, np.full(500, 7.0)) == pytest.approx(1.0)
+    assert allocation_gain(a, c, 3.0 * np.sqrt(a / c)) == pytest.approx(bound)
+    for _ in range(20):
+        assert allocation_gain(a, c, rng.uniform(1, 10, 500)) <= bound * (1 + 1e-12)
+    # Equal variances and costs: nothing to gain.
+    assert neyman_bound(np.ones(10), np.ones(10)) == pytest.approx(1.0)
+
+
+def test_allocate_levels_spends_seconds_under_a_time_budget():
+    rng = np.random.default_rng(4)
+    n = 2000
+    level = rng.integers(0, 4, n)
+    a = np.array([0.1, 0.5, 2.0, 8.0])[level]
+    c = rng.choice([1e-6, 3e-6], n)             # two estimators' seconds per sample
+    counts = np.full(n, 4)
+    seconds = 0.05
+    t = allocate_levels(level, a, c, counts, seconds, spend=c)
+    spent = float(((t - counts) * c).sum())
+    assert spent <= seconds and spent > 0.97 * seconds
+    assert np.all(t >= counts)
+    # Within a level the target is one count: sqrt(sum a / sum c) for the level.
+    for lv in range(4):
+        assert len(np.unique(t[level == lv])) == 1
+    assert t[level == 3][0] > t[level == 0][0]
+
+
+def test_the_choice_is_steady_and_its_flip_rate_says_how_steady():
+    rng = np.random.default_rng(5)
+    n = 400
+    region = np.zeros(n, int)
+    base = rng.lognormal(0, 1, n)
+    clear = [_trial("A", base, 1.0), _trial("B", base / 3, 1.0)]
+    choice, _ = choose_estimators(clear, region, [0], 0)
+    assert choice == {0: 1}
+    assert choice_flip_rate(clear, region, [0], 0, choice) == {0: 0.0}
+    # Two candidates alike but for noise: the lowest mean would flip half the time between
+    # redraws; the steady rule takes the first plausible one nearly always.
+    tie = [_trial("A", base * rng.lognormal(0, 0.8, n), 1.0),
+           _trial("B", base * rng.lognormal(0, 0.8, n), 1.0)]
+    choice, _ = choose_estimators(tie, region, [0], 0)
+    assert choice == {0: 0}
+    assert choice_flip_rate(tie, region, [0], 0, choice)[0] < 0.1
+    # A candidate that rendered only some trial pixels (NaN elsewhere) is compared with the
+    # others on the pixels both rendered.
+    part = base / 3
+    part[100:] = np.nan
+    mixed = [_trial("A", base, 1.0), _trial("B", part, 1.0)]
+    assert choose_estimators(mixed, region, [0], 0)[0] == {0: 1}
+    assert mixed[1].pixels == 100
