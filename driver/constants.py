@@ -53,5 +53,26 @@ TREE_IMPORTANCE_MAX = _c("TREE_IMPORTANCE_MAX", 2.0**126,
                          "Largest node importance: half FLT_MAX, so that a sum of two (a "
                          "child's weight) stays finite")
 
+# The learned estimator (manylights.lights.learned, cl/lights/learned.cl).
+LEARNED_GROUPS = _c("LEARNED_GROUPS", 32,
+                    "Most groups of lights (nodes of a cut of the light tree) whose shadow "
+                    "rays a cell counts")
+LEARNED_NODES = _c("LEARNED_NODES", 64,
+                   "Entries of a cell's table: a factor for each node of the tree down to "
+                   "the cut (the nodes are in breadth-first order)")
+LEARNED_CELLS = _c("LEARNED_CELLS", 1 << 14,
+                   "Cells of the hashed grid over shading points (a power of two)")
+LEARNED_UNTIL = _c("LEARNED_UNTIL", 32,
+                   "Samples per pixel the learned estimator learns from: the tables made at "
+                   "this index are kept for the rest of the render, and its later samples "
+                   "count nothing")
+LEARNED_FACTOR_ONE = _c("LEARNED_FACTOR_ONE", 255,
+                        "A table entry k is the factor k / LEARNED_FACTOR_ONE on a node's "
+                        "importance (one byte)")
+LEARNED_FACTOR_MIN = _c("LEARNED_FACTOR_MIN", 13,
+                        "The smallest entry (a factor of about 1/20): a node that can "
+                        "contribute keeps at least this share of its importance, whatever was "
+                        "learned")
+
 # Every entry is this module's name of the same value.
 assert all(globals()[n] == c.value for n, c in TABLE.constants.items())

@@ -4,6 +4,9 @@ the same program a render uses plus a small test kernel."""
 import numpy as np
 import pyopencl as cl
 
+from manylights.constants import (LEARNED_CELLS, LEARNED_FACTOR_MIN, LEARNED_FACTOR_ONE,
+                                  LEARNED_NODES)
+
 from manylights.lights.structures import build_structures
 from manylights.renderer.layout import scene_initialiser
 from manylights.renderer.records import light_records
@@ -12,7 +15,8 @@ from manylights.renderer.options import RenderOptions
 from manylights.renderer.scene_params import scene_view
 
 # The scene a light sampler reads; the Scene's other fields are NULL (scene_params.scene_view).
-VIEW = scene_view(["lights", "alias", "tree", "tree_trails", "cdf", "num_lights"])
+VIEW = scene_view(["lights", "alias", "tree", "tree_trails", "cdf", "num_lights",
+                   "learned_light_group", "learned_grid", "learned_table"])
 
 KERNEL = """
 inline ShadingPoint test_point(global const float *points, int k)
@@ -58,7 +62,7 @@ kernel void light_pmfs(@PARAMS@, global const float *points, global float *pmf)
 
 
 class SamplerHarness:
-    def __init__(self, ctx, scene, estimator):
+    def __init__(self, ctx, scene, estimator, learned_seed=0):
         self.ctx = ctx
         self.queue = cl.CommandQueue(ctx)
         self.scene = scene
@@ -76,6 +80,17 @@ class SamplerHarness:
             if k in self.values:
                 self.values[k] = cl.Buffer(ctx, ro, hostbuf=np.ascontiguousarray(a))
         self.values["num_lights"] = self.n
+        if "learned" in spec.structures:
+            # A frozen learned state: every cell's factors drawn at random over their range.
+            self.set_learned_table(np.random.default_rng(learned_seed).integers(
+                LEARNED_FACTOR_MIN, LEARNED_FACTOR_ONE + 1, (LEARNED_CELLS, LEARNED_NODES),
+                dtype=np.uint8))
+
+    def set_learned_table(self, table):
+        """The learned estimator's per-cell factors ((LEARNED_CELLS, LEARNED_NODES) uint8)."""
+        mf = cl.mem_flags
+        self.values["learned_table"] = cl.Buffer(self.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR,
+                                                 hostbuf=np.ascontiguousarray(table, np.uint8))
 
     def _points(self, points):
         mf = cl.mem_flags

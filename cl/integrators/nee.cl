@@ -39,7 +39,9 @@ inline bool visible(const Scene *s, const ShadingPoint *sp, float3 wi, float dis
     if (!(shadow.tmax > 0.0f))
         return false;
     counters->shadow_rays += 1u;
-    return !occluded(s, shadow);
+    bool blocked = occluded(s, shadow);
+    counters->shadow_rays_blocked += blocked ? 1u : 0u;
+    return !blocked;
 }
 
 /* The unoccluded contribution f * Li * cos / pdf of one sample of `light`; sets *ls. */

@@ -1,78 +1,59 @@
-"""learned: visibility-aware light selection, learned during the render from the shadow rays'
-actual outcomes (cl/lights/learned.cl samples with it).
+"""learned: the light tree's choice steered by where light has actually arrived, learned
+during the render from the shadow rays' outcomes (cl/lights/learned.cl samples with it).
 
-What is learned. The lights are split into groups by a cut of the light tree (every node at
-depth `cut_depth`, and the leaves above it): at most `max_groups` groups of nearby lights.
-Shading points are binned into cells of a hashed grid over position and the normal's
-dominant axis (the two faces of a wall fall in different cells). For every (cell, group) the
-device adds up, in fixed point, the luminance of every next-event estimate whose light came
-from that group: an unbiased estimate of the group's contribution at the cell, shadow rays
-included, whatever distribution chose it. From these sums the host makes each cell's table:
-the probability of a group proportional to its estimated contribution.
+What is learned. Shading points are binned into cells of a hashed grid over position and the
+normal's dominant signed axis (the two faces of a wall fall in different cells). The lights
+are split into groups by a cut of the light tree (every node at depth `cut_depth`, and the
+leaves above it). For every (cell, group) the device counts the next-event samples whose
+light came from that group, and those that brought light (the light sample had a value and
+its shadow ray was free). From these counts the host estimates, for every node of the tree
+down to the cut, the share of samples below it that arrive, v = (hits + 1) / (trials + 1)
+(an untried node keeps 1), and stores it per cell as a byte: the factor k / 255 on that
+node's importance, k at least LEARNED_FACTOR_MIN.
 
-How it samples. At a point of a trained cell, the group comes from the cell's table with
-probability 1 - DEFENSIVE_SHARE and from the visibility-blind tree otherwise; the light within
-the group is always the tree's choice. So
-
-    pmf(light) = (DEFENSIVE_SHARE * p_tree(group) + (1 - DEFENSIVE_SHARE) * q_cell(group))
-                 * p_tree(light | group),
-
-positive for every light the tree gives a positive pmf (every light that can contribute),
-whatever was learned: the estimator stays unbiased, and `pmf` is exact, so MIS works. An
-untrained cell samples exactly as `tree`.
+How it samples. Exactly as `tree`, with each node's importance down to the cut multiplied by
+its cell's factor: the descent spends fewer choices on the walls' other side and on lights
+that cannot reach the cell. The factors are positive, so every light the tree gives a
+positive pmf keeps one (the estimator stays unbiased), and `pmf` retraces the very same
+weights, so sample and pmf agree bit for bit and MIS works. An untrained cell is the tree.
 
 Reproducibility. The table used for sample index s is made from the samples of indices below
 the largest power of two <= s (none for s = 0): updates at fixed indices 1, 2, 4, 8, ...,
-from integer sums, whose order of addition does not matter. So an image depends only on
-(scene, options, seed, spp), never on the pass size or on which process rendered what.
+from integer counts, whose order of addition does not matter. So an image depends only on
+(scene, options, seed, spp), never on the pass size.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import time
+from dataclasses import dataclass, field
 
 import numpy as np
 
-# Share of the group choice left to the visibility-blind tree (see the module's doc): the
-# bound on the variance lost where learning is wrong is 1 / DEFENSIVE_SHARE times the tree's.
-DEFENSIVE_SHARE = 0.25
-MAX_GROUPS = 256
-CELLS = 1 << 14
+from manylights.constants import (LEARNED_CELLS as CELLS, LEARNED_FACTOR_MIN as FACTOR_MIN,
+                                  LEARNED_FACTOR_ONE as FACTOR_ONE, LEARNED_GROUPS as MAX_GROUPS,
+                                  LEARNED_NODES as MAX_NODES, LEARNED_UNTIL)
+from manylights.lights.tree import last_light_tree
+
 # Cells along the scene's longest side.
 GRID_RESOLUTION = 128
-# Group probabilities are k / 2^TABLE_BITS (cl/lights/learned.cl's fixed-point pick).
-TABLE_BITS = 31
-# Fixed point of the statistics: luminance * 2^STAT_FRACTION_BITS, each sample's term at most
-# 2^STAT_MAX_BITS, so that 2^(63 - STAT_MAX_BITS) samples of a cell cannot overflow a sum.
-STAT_FRACTION_BITS = 20
-STAT_MAX_BITS = 44
-# A cell's table is made once it has at least this many samples.
-MIN_CELL_SAMPLES = 4
 
 
 @dataclass
 class LearnedLayout:
-    """The groups (a cut of the light tree) and the grid of cells."""
+    """The groups (a cut of the light tree), the nodes the tables cover, the grid of cells."""
     cut_depth: int
+    num_nodes: int            # the nodes of depth <= cut_depth: 0 .. num_nodes - 1
     group_node: np.ndarray    # (G,) int32: the tree node of each group
-    group_trail: np.ndarray   # (G,) uint64: the path from the root to it (bit d: depth d)
     light_group: np.ndarray   # (N,) int32: each light's group, -1 where not in the tree
+    node_groups: np.ndarray   # (num_nodes, G) bool: the groups below (or at) each node
     cells: int
-    grid: np.ndarray          # (4,) float32: the grid's origin (x, y, z) and 1 / cell size
+    # (8,) float32: the grid's origin (x, y, z), 1 / cell size, num_nodes, 0, 0, 0
+    grid: np.ndarray
 
     @property
     def num_groups(self) -> int:
         return int(self.group_node.shape[0])
-
-    @property
-    def table_entries(self) -> int:
-        return self.cells * (self.num_groups + 1)
-
-    def nbytes(self) -> int:
-        """Device bytes: the tables (uint32), the sums (uint64), counts, groups, the grid."""
-        g = self.num_groups
-        return int(self.cells * ((g + 1) * 4 + g * 8 + 8) + g * 12
-                   + self.light_group.nbytes + 16)
 
 
 def node_depths(nodes: np.ndarray) -> np.ndarray:
@@ -89,24 +70,23 @@ def node_depths(nodes: np.ndarray) -> np.ndarray:
     return depth
 
 
-def choose_cut_depth(depths: np.ndarray, is_leaf: np.ndarray, max_groups: int) -> int:
-    """The deepest even depth whose cut (nodes at that depth, leaves above it) has at most
-    max_groups nodes. Even, because the tree's descent takes two levels a step
-    (cl/lights/tree.cl): a descent resumed at a cut node makes the very choices the root's
-    descent makes there."""
+def choose_cut_depth(depths: np.ndarray, is_leaf: np.ndarray, max_groups: int,
+                     max_nodes: int) -> int:
+    """The deepest cut with at most max_groups groups whose nodes (every node down to it)
+    are at most max_nodes and come first in the tree's order."""
     best = 0
-    for d in range(0, int(depths.max()) + 2, 2):
-        size = int(np.count_nonzero(depths == d) + np.count_nonzero(is_leaf & (depths < d)))
-        if size > max_groups:
+    for d in range(0, int(depths.max()) + 1):
+        groups = int(np.count_nonzero(depths == d) + np.count_nonzero(is_leaf & (depths < d)))
+        nodes = np.flatnonzero(depths <= d)
+        if groups > max_groups or nodes.size > max_nodes or nodes.max() != nodes.size - 1:
             break
         best = d
-        if not np.any(depths > d):
-            break
     return best
 
 
 def build_layout(tree, bounds_min, bounds_max, max_groups: int = MAX_GROUPS,
-                 cells: int = CELLS, resolution: int = GRID_RESOLUTION) -> LearnedLayout:
+                 max_nodes: int = MAX_NODES, cells: int = CELLS,
+                 resolution: int = GRID_RESOLUTION) -> LearnedLayout:
     """The learned estimator's groups from a LightTree (lights.tree) and its grid over the
     box [bounds_min, bounds_max] of the scene."""
     if cells & (cells - 1) or cells < 1:
@@ -114,18 +94,24 @@ def build_layout(tree, bounds_min, bounds_max, max_groups: int = MAX_GROUPS,
     nodes = tree.nodes
     depths = node_depths(nodes)
     is_leaf = nodes["is_leaf"] != 0
-    cut = choose_cut_depth(depths, is_leaf, max_groups)
+    cut = choose_cut_depth(depths, is_leaf, max_groups, max_nodes)
+    num_nodes = int(np.count_nonzero(depths <= cut))
     in_cut = (depths == cut) | (is_leaf & (depths < cut))
     group_node = np.flatnonzero(in_cut).astype(np.int32)
     group_of_node = np.full(len(nodes), -1, np.int64)
     group_of_node[group_node] = np.arange(len(group_node))
-    # Trails of the cut nodes, and each light's group, from the lights' own trails.
+    # Each node's groups, bottom-up: a group is below itself, an interior node above the
+    # cut has its two children's.
+    node_groups = np.zeros((num_nodes, len(group_node)), bool)
+    node_groups[group_node, np.arange(len(group_node))] = True
+    for d in range(cut - 1, -1, -1):
+        for x in np.flatnonzero((depths == d) & ~is_leaf):
+            c = int(nodes["child"][x])
+            node_groups[x] = node_groups[c] | node_groups[c + 1]
+    # Each light's group, walking its trail down to the cut.
     trails = tree.trails
-    n = len(trails)
-    light_group = np.full(n, -1, np.int32)
-    group_trail = np.zeros(len(group_node), np.uint64)
-    in_tree = (trails >> np.uint64(63)) == 0
-    idx = np.flatnonzero(in_tree)
+    light_group = np.full(len(trails), -1, np.int32)
+    idx = np.flatnonzero((trails >> np.uint64(63)) == 0)
     node = np.zeros(idx.size, np.int64)
     t = trails[idx]
     for d in range(cut):
@@ -135,20 +121,19 @@ def build_layout(tree, bounds_min, bounds_max, max_groups: int = MAX_GROUPS,
     g = group_of_node[node]
     assert np.all(g >= 0), "every light in the tree lies below one cut node"
     light_group[idx] = g
-    mask = np.uint64((1 << cut) - 1) if cut else np.uint64(0)
-    group_trail[g] = t & mask
     lo = np.asarray(bounds_min, np.float64)
     hi = np.asarray(bounds_max, np.float64)
     extent = float(np.max(hi - lo)) if np.all(np.isfinite(hi - lo)) else 0.0
     cell = extent / resolution if extent > 0 else 1.0
-    grid = np.array([lo[0], lo[1], lo[2], 1.0 / cell], np.float32)
-    return LearnedLayout(cut, group_node, group_trail, light_group, cells, grid)
+    grid = np.array([lo[0], lo[1], lo[2], 1.0 / cell, num_nodes, 0, 0, 0], np.float32)
+    return LearnedLayout(cut, num_nodes, group_node, light_group, node_groups, cells, grid)
 
 
 def learning_boundaries(spp: int) -> list[int]:
-    """The sample indices at which the tables are made anew: 1, 2, 4, ... below spp."""
+    """The sample indices at which the tables are made anew: 1, 2, 4, ... below spp, up to
+    LEARNED_UNTIL."""
     out, b = [], 1
-    while b < spp:
+    while b < spp and b <= LEARNED_UNTIL:
         out.append(b)
         b *= 2
     return out
@@ -156,11 +141,14 @@ def learning_boundaries(spp: int) -> list[int]:
 
 def split_at_boundaries(sample0: int, count: int) -> list[tuple[int, int]]:
     """A pass of samples sample0 .. sample0 + count - 1 cut where a table changes, as
-    (first, count) pieces."""
+    (first, count) pieces: at 1, 2, 4, ... up to LEARNED_UNTIL."""
     out = []
     end = sample0 + count
     s = sample0
     while s < end:
+        if s >= LEARNED_UNTIL:
+            out.append((s, end - s))
+            break
         nxt = 1 if s == 0 else 1 << s.bit_length()   # the next power of two above s
         e = min(end, nxt)
         out.append((s, e - s))
@@ -168,35 +156,127 @@ def split_at_boundaries(sample0: int, count: int) -> list[tuple[int, int]]:
     return out
 
 
-def make_tables(sums: np.ndarray, counts: np.ndarray, min_samples: int = MIN_CELL_SAMPLES
-                ) -> np.ndarray:
-    """(cells, G + 1) uint32 cumulative tables from the fixed-point sums (cells, G) and the
-    samples per cell (cells,): entry g + 1 - entry g is group g's probability times
-    2^TABLE_BITS, proportional to its summed contribution; a group with a positive sum gets
-    at least 1 (it is never made impossible by rounding). A cell with fewer than min_samples
-    samples, or nothing seen, is all zeros: untrained (the device samples it as the tree)."""
-    sums = np.asarray(sums, np.uint64)
-    cells, g = sums.shape
-    total = 1 << TABLE_BITS
-    out = np.zeros((cells, g + 1), np.uint32)
-    s = sums.astype(np.float64)
-    row = s.sum(axis=1)
-    trained = (np.asarray(counts) >= min_samples) & (row > 0)
-    if not np.any(trained):
-        return out
-    s = s[trained]
-    share = s / row[trained, None]
-    k = np.floor(share * (total - g)).astype(np.int64)
-    k[(s > 0) & (k == 0)] = 1
-    # The remainder (at most g units: floor's losses) goes to each row's largest group, so
-    # every row sums to 2^TABLE_BITS exactly.
-    rest = total - k.sum(axis=1)
-    k[np.arange(len(k)), np.argmax(s, axis=1)] += rest
-    assert np.all(k >= 0) and np.all(k.sum(axis=1) == total)
-    out[trained, 1:] = np.cumsum(k, axis=1).astype(np.uint32)
+def make_tables(trials: np.ndarray, hits: np.ndarray, layout: LearnedLayout) -> np.ndarray:
+    """(cells, MAX_NODES) uint8 factors from the per-(cell, group) counts: for each node
+    down to the cut, round(255 (hits + 1) / (trials + 1)) over the groups below it, at least
+    FACTOR_MIN; FACTOR_ONE (a factor of 1) for the entries past the layout's nodes."""
+    trials = np.asarray(trials, np.float64)
+    hits = np.asarray(hits, np.float64)
+    g = layout.num_groups
+    below = layout.node_groups.astype(np.float64)          # (nodes, G)
+    t = trials[:, :g] @ below.T                            # (cells, nodes)
+    h = hits[:, :g] @ below.T
+    v = (h + 1.0) / (t + 1.0)
+    out = np.full((trials.shape[0], MAX_NODES), FACTOR_ONE, np.uint8)
+    out[:, :layout.num_nodes] = np.clip(np.rint(v * FACTOR_ONE), FACTOR_MIN, FACTOR_ONE)
     return out
 
 
-def table_pmf(tables: np.ndarray) -> np.ndarray:
-    """(cells, G) float64 group probabilities of the tables (0 rows where untrained)."""
-    return np.diff(tables.astype(np.int64), axis=1) / float(1 << TABLE_BITS)
+def scene_bounds(scene):
+    """The box of the scene's triangles and lights (float64 corners)."""
+    pts = [np.asarray(scene.triangles, np.float64).reshape(-1, 3)]
+    lights = scene.lights
+    if len(lights):
+        pts += [lights.p, lights.p + lights.e1, lights.p + lights.e2,
+                lights.p + lights.e1 + lights.e2]
+    pts = [p for p in pts if p.size]
+    if not pts:
+        return np.zeros(3), np.ones(3)
+    pts = np.concatenate(pts)
+    return pts.min(axis=0), pts.max(axis=0)
+
+
+def layout_of(scene) -> LearnedLayout:
+    """The layout of a scene's learned estimator, from its light tree (the one built last
+    for these lights, lights.tree.last_light_tree)."""
+    return build_layout(last_light_tree(scene.lights), *scene_bounds(scene))
+
+
+def layout_buffers(lay: LearnedLayout) -> dict[str, np.ndarray]:
+    """The learned structure's buffers (lights.structures.LEARNED): the groups and the grid,
+    and one-element placeholders for the tables and counts, which each render has its own of
+    (Learner)."""
+    group = lay.light_group if len(lay.light_group) else np.full(1, -1, np.int32)
+    return {"learned_light_group": group, "learned_grid": lay.grid,
+            **{k: np.zeros(1, a.dtype) for k, a in empty_state(1).items()}}
+
+
+def empty_state(cells: int = CELLS) -> dict[str, np.ndarray]:
+    """An untrained render's tables (every factor 1) and counts."""
+    return {"learned_table": np.full((cells, MAX_NODES), FACTOR_ONE, np.uint8),
+            "learned_trials": np.zeros((cells, MAX_GROUPS), np.uint32),
+            "learned_hits": np.zeros((cells, MAX_GROUPS), np.uint32)}
+
+
+@dataclass
+class Update:
+    at: int                 # the sample index from which the tables are used
+    trained_cells: int      # cells with at least one counted sample
+    seconds: float          # host time: reading the counts back, making and uploading tables
+
+
+@dataclass
+class Learner:
+    """One render's learned state on the device (a plain render's, or one region's of a
+    selective render): the tables in use and the counts its samples add to. `prepare(s)`
+    before a launch whose samples start at s makes the tables anew at each power of two, from
+    the samples before it (those the render has merged: passes come in sample order)."""
+    ctx: object
+    queue: object
+    layout: LearnedLayout
+    buffers: dict = field(default_factory=dict)
+    made_at: int = 0
+    updates: list = field(default_factory=list)
+
+    def __post_init__(self):
+        import pyopencl as cl
+        mf = cl.mem_flags
+        self.buffers = {k: cl.Buffer(self.ctx, mf.READ_WRITE | mf.COPY_HOST_PTR, hostbuf=a)
+                        for k, a in empty_state().items()}
+
+    @property
+    def nbytes(self) -> int:
+        return sum(b.size for b in self.buffers.values())
+
+    def counts(self) -> tuple[np.ndarray, np.ndarray]:
+        import pyopencl as cl
+        trials = np.empty((CELLS, MAX_GROUPS), np.uint32)
+        hits = np.empty((CELLS, MAX_GROUPS), np.uint32)
+        cl.enqueue_copy(self.queue, trials, self.buffers["learned_trials"])
+        cl.enqueue_copy(self.queue, hits, self.buffers["learned_hits"])
+        self.queue.finish()
+        return trials, hits
+
+    def learning(self, sample0: int) -> bool:
+        """Do samples from sample0 on still count (LEARNED_UNTIL)?"""
+        return sample0 < LEARNED_UNTIL
+
+    def launch_buffers(self, sample0: int) -> dict:
+        """The buffers of a launch whose samples start at sample0: the counts are NULL once
+        the render has stopped learning."""
+        if self.learning(sample0):
+            return self.buffers
+        return {**self.buffers, "learned_trials": None, "learned_hits": None}
+
+    def prepare(self, sample0: int) -> None:
+        import pyopencl as cl
+        at = 1 << (min(sample0, LEARNED_UNTIL).bit_length() - 1) if sample0 > 0 else 0
+        if at <= self.made_at:
+            return
+        t0 = time.perf_counter()
+        trials, hits = self.counts()
+        tables = make_tables(trials, hits, self.layout)
+        cl.enqueue_copy(self.queue, self.buffers["learned_table"], tables)
+        self.queue.finish()
+        self.made_at = at
+        self.updates.append(Update(at, int(np.count_nonzero(trials.any(axis=1))),
+                                   time.perf_counter() - t0))
+
+    def record(self) -> dict:
+        """For the run record: the updates, the memory and the host time they took."""
+        return {"learned_updates": [u.at for u in self.updates],
+                "learned_trained_cells": self.updates[-1].trained_cells if self.updates else 0,
+                "learned_update_seconds": sum(u.seconds for u in self.updates),
+                "learned_bytes": self.nbytes, "learned_cells": CELLS,
+                "learned_groups": self.layout.num_groups,
+                "learned_nodes": self.layout.num_nodes}

@@ -54,6 +54,17 @@ class Estimator:
     defines: tuple[str, ...] = ()
     options: tuple[str, ...] = ()     # RenderOptions fields it reads
     relative_cost: Callable[[int, object], int] = field(default=_one_ray, compare=False)
+    # It learns during the render (manylights.lights.learned.Learner): each render of it
+    # keeps its own state, updated between launches at fixed sample indices.
+    learns: bool = False
+    # Its file defines light_sampler_sample and light_sampler_pmf besides estimate_direct,
+    # as a light sampler's does (tests drive them).
+    light_sampler: bool = False
+
+    @property
+    def samples_one_light(self) -> bool:
+        """It has the light sampler's two operations, sample and pmf."""
+        return self.selects_one or self.light_sampler
     program: Callable[[object], ProgramParts] | None = field(default=None, compare=False)
 
     def program_parts(self, options) -> ProgramParts:
@@ -104,12 +115,19 @@ register(Estimator("contribution-cdf", "lights/contribution_cdf.cl", True,
                    relative_cost=lambda n, o: o.shadow_rays + n // 8))
 register(Estimator("tree", "lights/tree.cl", True,
                    "pmf from importance bounds down a light BVH (one 48-bit uniform)",
-                   ("tree",), cost="O(log N)"))
+                   ("tree",), cost="O(log N)", includes=("lights/tree_descent.cl",)))
 register(Estimator("ris", "lights/ris.cl", False,
                    "resampled importance sampling of M candidates from power or tree",
                    mis=False, cost="O(M)", options=("candidates", "ris_source"),
                    program=_ris_program,
                    relative_cost=lambda n, o: o.shadow_rays + o.candidates // 4))
+
+
+register(Estimator("learned", "lights/learned.cl", False,
+                   "the tree's choice steered per cell of shading points by the light that "
+                   "arrived there, shadow rays included (a defensive share stays the tree's)",
+                   ("tree", "learned"), cost="O(log N)", includes=("lights/tree_descent.cl",),
+                   learns=True, light_sampler=True))
 
 
 def get(name: str) -> Estimator:

@@ -14,10 +14,12 @@ from __future__ import annotations
 import numpy as np
 
 from manylights.accel.bvh import build_bvh
+from manylights.constants import LEARNED_CELLS, LEARNED_GROUPS, LEARNED_NODES
 from manylights.accel.wide_bvh import (TRIANGLE_PACKET, WIDE_BVH_NODE, build_emitter_bvh,
                                        estimated_nodes, estimated_slots)
 from manylights.lights.alias import build_alias_table
-from manylights.lights.tree import build_light_tree
+from manylights.lights import learned
+from manylights.lights.tree import last_light_tree
 from manylights.renderer.layout import LightStructure, buffer
 from manylights.renderer.records import ALIAS_ENTRY, LIGHT_TREE_NODE, light_power
 
@@ -35,7 +37,7 @@ ALIAS = LightStructure(
 
 
 def _build_tree(scene, bvh):
-    tree = build_light_tree(scene.lights)
+    tree = last_light_tree(scene.lights)
     return {"tree": tree.nodes, "tree_trails": tree.trails}
 
 
@@ -76,7 +78,29 @@ EMITTERS = LightStructure(
     # is not counted apart from the scene BVH's build, which the estimate counts already.
     build=_build_emitters)
 
-LIGHT_STRUCTURES = {s.name: s for s in (ALIAS, TREE, EMITTERS)}
+def _build_learned(scene, bvh):
+    return learned.layout_buffers(learned.layout_of(scene))
+
+
+LEARNED = LightStructure(
+    "learned", "learned: the light tree's groups and the grid of cells (manylights.lights."
+    "learned); the tables and sums are each render's own (Learner), placeholders here",
+    buffers=(buffer("learned_light_group", "int", "per light: its group, -1 if not in the tree",
+                    count=lambda t, n: max(n, 1)),
+             buffer("learned_grid", "float", "origin x, y, z, 1 / cell size, the table's nodes",
+                    count=lambda t, n: 8),
+             buffer("learned_table", "uchar", "per cell: a factor on each node's importance",
+                    count=lambda t, n: LEARNED_CELLS * LEARNED_NODES),
+             buffer("learned_trials", "uint", "per cell and group: samples counted",
+                    writable=True, count=lambda t, n: LEARNED_CELLS * LEARNED_GROUPS),
+             buffer("learned_hits", "uint", "per cell and group: samples that brought light",
+                    writable=True, count=lambda t, n: LEARNED_CELLS * LEARNED_GROUPS)),
+    build=_build_learned,
+    # The tables' making: the counts read back and their float64 sums over each node's groups.
+    host_peak_bytes=lambda t, n: 40 * n + 40 * LEARNED_CELLS * LEARNED_GROUPS)
+
+
+LIGHT_STRUCTURES = {s.name: s for s in (ALIAS, TREE, EMITTERS, LEARNED)}
 
 
 def get(name: str) -> LightStructure:

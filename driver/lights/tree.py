@@ -281,6 +281,22 @@ def _dummy_tree(trails):
 _LO, _HI, _W, _TH, _PHI, _POS = slice(0, 3), slice(3, 6), slice(6, 9), 9, 10, 11
 
 
+# The last tree built by last_light_tree: (a weak reference to its Lights, the tree).
+_last_tree: tuple = (None, None)
+
+
+def last_light_tree(lights: Lights) -> LightTree:
+    """build_light_tree(lights), built once for the same Lights object: the structures made
+    from one tree (the tree's buffers, the learned estimator's groups) share it."""
+    import weakref
+    global _last_tree
+    ref, tree = _last_tree
+    if ref is None or ref() is not lights:
+        tree = build_light_tree(lights)
+        _last_tree = (weakref.ref(lights), tree)
+    return tree
+
+
 def build_light_tree(lights: Lights, buckets: int = BUCKETS) -> LightTree:
     """The light tree over `lights` (see the module docstring)."""
     if buckets < 2:

@@ -372,6 +372,12 @@ def render_distributed(scene, options: RenderOptions | str = "uniform", client=N
     Returns a RenderResult equal bit for bit to render(scene, options, spp, seed)'s."""
     from manylights.renderer.loop import plain_passes, plain_result
     from manylights.renderer.program import render_program_spec
+    from manylights.lights import registry
+    name = options if isinstance(options, str) else options.estimator
+    if registry.get(name).learns:
+        raise ManylightsError(f"{name} does not render on a cluster: its tables are learned "
+                              "from every earlier sample of every pixel, which no one worker "
+                              "sees")
     if client is None:
         if cluster is None:
             raise ManylightsError("render_distributed needs a client or a cluster")

@@ -57,6 +57,9 @@ def render(scene: Scene, options: RenderOptions | str = "uniform", spp: int | No
     wall0 = time.perf_counter()
     spp = check_spp(scene.sensor.spp if spp is None else spp)
     r = renderer or Renderer(scene, options, device)
+    if r.estimator.learns and start_sample > 0:
+        raise ManylightsError(f"{r.estimator.name} cannot resume a render: its tables come from "
+                              "every earlier sample, which the partial render does not keep")
     k = pass_size or default_pass_size(scene, r.options)
     acc = start_accumulator(r.num_pixels, spp, accumulator, start_sample)
     if device_sums is None:
@@ -68,11 +71,14 @@ def render(scene: Scene, options: RenderOptions | str = "uniform", spp: int | No
     out = run_passes(plain_passes(r, sink, seed, start_sample, spp, k), bar=bar,
                      bar_at=start_sample, bar_step=lambda p: p.count, should_stop=should_stop)
     bar.close()
-    return plain_result(scene, r.spec, r.options, acc, out, seed=seed, spp=spp,
-                        start_sample=start_sample, pass_size=k,
-                        wall=time.perf_counter() - wall0, compile_seconds=r.compile_seconds,
-                        bvh_seconds=r.bvh_seconds, device=str(r.device_info),
-                        device_version=r.device_info.version)
+    result = plain_result(scene, r.spec, r.options, acc, out, seed=seed, spp=spp,
+                          start_sample=start_sample, pass_size=k,
+                          wall=time.perf_counter() - wall0, compile_seconds=r.compile_seconds,
+                          bvh_seconds=r.bvh_seconds, device=str(r.device_info),
+                          device_version=r.device_info.version)
+    if r.last_learner is not None:
+        result.metadata.update(r.last_learner.record())
+    return result
 
 
 def plain_passes(renderer, sink: Sink, seed: int, start: int, spp: int,
@@ -93,7 +99,8 @@ def plain_result(scene: Scene, spec, options: RenderOptions, acc: Accumulator,
                       pass_size=pass_size, partial=out.partial, start_sample=start_sample,
                       wall=wall, kernel_seconds=t.kernel_seconds,
                       compile_seconds=compile_seconds, bvh_seconds=bvh_seconds,
-                      shadow_rays=t.shadow_rays, dropped=t.dropped, nonfinite=acc.nonfinite,
+                      shadow_rays=t.shadow_rays, shadow_rays_blocked=t.shadow_rays_blocked,
+                      dropped=t.dropped, nonfinite=acc.nonfinite,
                       device=device, device_version=device_version)
     h, w = scene.sensor.height, scene.sensor.width
     return RenderResult(acc.mean().reshape(h, w, 3), acc.variance_of_mean().reshape(h, w, 3),
@@ -104,6 +111,7 @@ def run_record(scene: Scene, spec, options: RenderOptions, *, spp_done: int, spp
                seed: int, pass_size: int, partial: bool, start_sample: int, wall: float,
                kernel_seconds: float, compile_seconds: float, bvh_seconds: float,
                shadow_rays: int, dropped: dict, nonfinite: int, device: str,
+               shadow_rays_blocked: int = 0,
                device_version: str) -> dict:
     """The run record of a render (JSON, and EXR attributes), whichever process rendered it."""
     w, h = scene.sensor.width, scene.sensor.height
@@ -129,6 +137,9 @@ def run_record(scene: Scene, spec, options: RenderOptions, *, spp_done: int, spp
         "samples_per_second": samples_total / wall if wall > 0 else 0.0,
         "shadow_rays": shadow_rays,
         "shadow_rays_per_second": shadow_rays / wall if wall > 0 else 0.0,
+        "shadow_rays_blocked": shadow_rays_blocked,
+        # The share of shadow rays that reached their light.
+        "visible_share": 1.0 - shadow_rays_blocked / shadow_rays if shadow_rays else None,
         "nonfinite_samples": nonfinite,
         "dropped_light_samples": sum(dropped.values()),
         **dropped,

@@ -181,6 +181,11 @@ class Renderer:
         self.num_pixels = self.width * self.height
         self.all_pixels = np.arange(self.num_pixels, dtype=np.uint32)
         self._pixel_buffers = {}
+        # The learned state of each render of this renderer's (by pixel list), for an
+        # estimator that learns (registry: learns).
+        self._learners: dict = {}
+        self._learned_layout = None
+        self.last_learner = None
         # Work-items per launch: all of a pass's pixels, unless each needs scratch memory.
         n_lights = max(len(scene.lights), 1)
         if self.spec.has("CDF_SCRATCH"):
@@ -279,8 +284,13 @@ class Renderer:
         """Samples sample0 .. sample0 + count - 1 of each pixel in `pixels` (default: all).
         With `ranges` ((pixels, 2): first, end), pixel i's samples first_i + sample0 ..,
         those before end_i (pass_counts); its slots past them in `samples` are zeros."""
-        import pyopencl as cl
         self._check_pass(seed, sample0, count)
+        parts = [self._run_pass(seed, s0, c, pixels, ranges, learned)
+                 for s0, c, learned in self._learning_pieces(sample0, count, pixels, ranges)]
+        return parts[0] if len(parts) == 1 else _joined(parts, samples_axis=0)
+
+    def _run_pass(self, seed, sample0, count, pixels, ranges, learned) -> PassResult:
+        import pyopencl as cl
         pix_buf, n = self._pixels_buffer(pixels)
         ranges_buf = self._ranges_buffer(ranges, n)
         check_pass_fits(count, n, self.ctx, per_pixel_bytes=4 * len(COUNTERS))
@@ -296,6 +306,7 @@ class Renderer:
         counters_buf = cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY, counters.nbytes)
         values = self._pass_values(pix_buf, n, seed, sample0, count, ranges_buf)
         outputs = {"out": out_buf, "counters_out": counters_buf}
+        outputs.update(learned)
         events = self._launch(self.kernel, n, lambda item0, items: self._args(
             RENDER_PASS, values, item0, items, outputs))
         cl.enqueue_copy(self.queue, out, out_buf, wait_for=events)
@@ -310,8 +321,14 @@ class Renderer:
         pixels default to all, in scanline order (Morton order measured no faster here). The
         PassResult has no samples (an empty array); the non-finite ones are counted into the
         accumulator as Accumulator.add would."""
-        import pyopencl as cl
         self._check_pass(seed, sample0, count)
+        parts = [self._run_pass_sums(sums, seed, s0, c, pixels, by_item, ranges, learned)
+                 for s0, c, learned in self._learning_pieces(sample0, count, pixels, ranges)]
+        return parts[0] if len(parts) == 1 else _joined(parts, samples_axis=None)
+
+    def _run_pass_sums(self, sums, seed, sample0, count, pixels, by_item, ranges, learned
+                       ) -> PassResult:
+        import pyopencl as cl
         pix_buf, n = self._pixels_buffer(pixels)
         ranges_buf = self._ranges_buffer(ranges, n)
         counters = np.empty((n, len(COUNTERS)), np.uint32)
@@ -320,13 +337,36 @@ class Renderer:
         values = self._pass_values(pix_buf, n, seed, sample0, count, ranges_buf)
         outputs = {"sum": sums.sum, "sum_sq": sums.sum_sq, "count": sums.count,
                    "nonfinite": sums.nonfinite, "counters_out": counters_buf,
-                   "by_item": int(by_item)}
+                   "by_item": int(by_item), **learned}
         events = self._launch(self.sums_kernel, n, lambda item0, items: self._args(
             RENDER_PASS_SUMS, values, item0, items, outputs))
         cl.enqueue_copy(self.queue, nonfinite, sums.nonfinite, wait_for=events)
         res = self._pass_result(events, counters, counters_buf, np.zeros((0, n, 3), np.float32))
         sums.acc.nonfinite += int(nonfinite.sum(dtype=np.int64))
         return res
+
+    def _learning_pieces(self, sample0, count, pixels, ranges):
+        """(first sample, count, buffers) of the launches of a pass: one, with no buffers to
+        add, for an estimator that does not learn. A learning one's pass is cut where its
+        tables change (learned.split_at_boundaries), each piece with the tables made for it
+        and the sums it adds to: its render's Learner, by pixel list (a new render starts at
+        sample 0). With per-item ranges the items' sample indices differ, so the tables stay
+        as the render's earlier passes left them."""
+        if not self.estimator.learns:
+            return [(sample0, count, {})]
+        from manylights.lights.learned import Learner, layout_of, split_at_boundaries
+        if self._learned_layout is None:
+            self._learned_layout = layout_of(self.scene)
+        key = b"all" if pixels is None else hashlib.blake2b(
+            np.ascontiguousarray(pixels, np.uint32).tobytes(), digest_size=16).digest()
+        learner = self._learners.get(key)
+        if learner is None or (sample0 == 0 and ranges is None):
+            learner = self._learners[key] = Learner(self.ctx, self.queue, self._learned_layout)
+        self.last_learner = learner
+        if ranges is not None:
+            return [(sample0, count, learner.launch_buffers(0))]
+        pieces = [(s0, c, learner.launch_buffers(s0)) for s0, c in split_at_boundaries(sample0, count)]
+        return _Prepared(pieces, learner)
 
     def _pass_result(self, events, counters, counters_buf, samples) -> PassResult:
         """Wait for a pass's launches; its counters' totals and kernel seconds."""
@@ -337,6 +377,29 @@ class Renderer:
         totals = dict(zip(COUNTERS, (int(v) for v in counters.sum(axis=0, dtype=np.int64))))
         return PassResult(samples, totals["shadow_rays"], kernel_seconds,
                           {k: totals[k] for k in DROPPED_COUNTERS}, totals)
+
+
+class _Prepared(list):
+    """A learning pass's pieces, each of whose tables are made just before it is launched."""
+
+    def __init__(self, pieces, learner):
+        super().__init__(pieces)
+        self.learner = learner
+
+    def __iter__(self):
+        for s0, c, buffers in list.__iter__(self):
+            self.learner.prepare(s0)
+            yield s0, c, buffers
+
+
+def _joined(parts: list[PassResult], samples_axis) -> PassResult:
+    """One PassResult of the consecutive pieces of a pass."""
+    samples = (np.concatenate([p.samples for p in parts], axis=samples_axis)
+               if samples_axis is not None else parts[0].samples)
+    counters = {k: sum(p.counters[k] for p in parts) for k in parts[0].counters}
+    return PassResult(samples, sum(p.shadow_rays for p in parts),
+                      sum(p.kernel_seconds for p in parts),
+                      {k: counters[k] for k in parts[0].dropped}, counters)
 
 
 def pass_counts(ranges: np.ndarray, sample0: int, count: int) -> np.ndarray:

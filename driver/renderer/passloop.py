@@ -27,7 +27,7 @@ import numpy as np
 
 from manylights.errors import ManylightsError
 from manylights.renderer.accumulate import Accumulator
-from manylights.renderer.passes import COUNTERS, DeviceSums, PassResult, pass_counts
+from manylights.renderer.passes import DROPPED_COUNTERS, DeviceSums, PassResult, pass_counts
 from manylights.renderer.progress import Progress
 
 # Seeds and sample indices are 32-bit on the device.
@@ -151,7 +151,8 @@ class Tally:
     kernel_seconds: float = 0.0
     seconds: float = 0.0          # wall seconds of the passes (render and merge)
     shadow_rays: int = 0
-    dropped: dict = field(default_factory=lambda: dict.fromkeys(COUNTERS[1:], 0))
+    shadow_rays_blocked: int = 0
+    dropped: dict = field(default_factory=lambda: dict.fromkeys(DROPPED_COUNTERS, 0))
     end: int = 0                  # where the last merged pass's sample indices end
 
     def add(self, p: Pass, res: PassResult, seconds: float) -> None:
@@ -160,6 +161,7 @@ class Tally:
         self.kernel_seconds += res.kernel_seconds
         self.seconds += seconds
         self.shadow_rays += res.shadow_rays
+        self.shadow_rays_blocked += res.counters.get("shadow_rays_blocked", 0)
         for name, v in res.dropped.items():
             self.dropped[name] = self.dropped.get(name, 0) + v
         self.end = p.sample0 + p.count

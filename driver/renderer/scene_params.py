@@ -23,6 +23,7 @@ from manylights.renderer.records import CAMERA, LIGHT, MATERIAL
 # What each work-item counts, in order (struct Counters; Renderer.run_pass's totals).
 COUNTERS = (
     Counter("shadow_rays", "shadow rays sent"),
+    Counter("shadow_rays_blocked", "shadow rays that met an occluder before their light"),
     Counter("dropped_zero_distance", "light samples dropped: the point is on the light "
                                      "(distance 0)"),
     Counter("dropped_infinite_pdf", "light samples dropped: the solid-angle density "

@@ -1,12 +1,24 @@
-"""The learned estimator's host side (manylights.lights.learned): the tree's cut into groups,
-the fixed-point tables, the learning schedule."""
+"""The learned estimator (manylights.lights.learned, cl/lights/learned.cl): the tree's cut
+into groups, the tables made from counts, the learning schedule; on the device, an untrained
+table is exactly the tree, a learned one changes the choice, and renders are unbiased and do
+not depend on the pass size. (The sampler contract with a frozen random table is
+tests/lights/test_light_samplers.py's, which covers every light sampler.)"""
 
 import numpy as np
 import pytest
 
+from manylights.constants import (LEARNED_CELLS, LEARNED_FACTOR_MIN, LEARNED_FACTOR_ONE,
+                                  LEARNED_NODES, LEARNED_UNTIL)
 from manylights.lights import learned
 from manylights.lights.tree import build_light_tree
+from manylights.renderer.loop import render
+from manylights.renderer.options import RenderOptions
+from manylights.renderer.passes import DeviceScene
+from manylights.scene.mitsuba_xml import parse_scene_string
+from manylights.scene.rooms import RoomsSpec, rooms_xml
 from manylights.scene.model import LIGHT_PARALLELOGRAM, Lights
+
+from samplers import SamplerHarness
 
 
 def random_lights(n, seed=0):
@@ -19,71 +31,163 @@ def random_lights(n, seed=0):
 
 
 @pytest.mark.parametrize("n", [1, 2, 3, 7, 100, 1000, 5000])
-@pytest.mark.parametrize("max_groups", [1, 4, 256])
-def test_cut_partitions_the_lights(n, max_groups):
+def test_cut_partitions_the_lights(n):
     tree = build_light_tree(random_lights(n, seed=n))
-    lay = learned.build_layout(tree, [-5, -5, -5], [5, 5, 5], max_groups=max_groups, cells=64)
-    assert lay.cut_depth % 2 == 0
-    assert 1 <= lay.num_groups <= max(max_groups, 1)
-    # Every light in exactly one group, each group's node an ancestor of its lights, found by
-    # following the group's trail from the root.
+    lay = learned.build_layout(tree, [-5, -5, -5], [5, 5, 5], cells=64)
     nodes = tree.nodes
-    for g, (node, trail) in enumerate(zip(lay.group_node, lay.group_trail)):
-        x = 0
-        for d in range(lay.cut_depth):
-            if nodes["is_leaf"][x]:
-                break
-            x = int(nodes["child"][x]) + int((int(trail) >> d) & 1)
-        assert x == node
-    assert np.all(lay.light_group[tree.in_tree] >= 0)
-    counts = np.bincount(lay.light_group[tree.in_tree], minlength=lay.num_groups)
-    assert np.all(counts >= 1)
-    # The deepest even cut within the bound: the next even depth would exceed it (or the
-    # tree ends there).
     depths = learned.node_depths(nodes)
-    d2 = lay.cut_depth + 2
-    leaf = nodes["is_leaf"] != 0
-    if np.any(depths > lay.cut_depth):
-        assert np.count_nonzero(depths == d2) + np.count_nonzero(leaf & (depths < d2)) > max_groups
+    assert 1 <= lay.num_groups <= learned.MAX_GROUPS
+    assert lay.num_nodes <= LEARNED_NODES
+    # The table's nodes are the first ones, those down to the cut.
+    assert np.all(depths[:lay.num_nodes] <= lay.cut_depth)
+    assert np.all(depths[lay.num_nodes:] > lay.cut_depth)
+    # Every light in the tree in exactly one group, found below the group's node.
+    in_tree = tree.in_tree
+    assert np.all(lay.light_group[in_tree] >= 0) and np.all(lay.light_group[~in_tree] == -1)
+    for light in np.flatnonzero(in_tree)[:200]:
+        x, d = 0, 0
+        while not nodes["is_leaf"][x] and d < lay.cut_depth:
+            x = int(nodes["child"][x]) + int((int(tree.trails[light]) >> d) & 1)
+            d += 1
+        assert lay.group_node[lay.light_group[light]] == x
+    # node_groups: the root has every group, a group node itself only, and an interior
+    # node its two children's.
+    assert lay.node_groups[0].all()
+    for g, x in enumerate(lay.group_node):
+        assert lay.node_groups[x].sum() == 1 and lay.node_groups[x, g]
+    for x in range(lay.num_nodes):
+        if not nodes["is_leaf"][x] and depths[x] < lay.cut_depth:
+            c = int(nodes["child"][x])
+            assert np.array_equal(lay.node_groups[x], lay.node_groups[c] | lay.node_groups[c + 1])
 
 
-def test_tables_are_exact_fixed_point_distributions():
-    rng = np.random.default_rng(1)
-    sums = rng.integers(0, 2**40, (50, 17)).astype(np.uint64)
-    sums[rng.random(sums.shape) < 0.5] = 0
-    sums[3] = 0                               # nothing seen
-    sums[4, :] = 0
-    sums[4, 5] = 1                            # one tiny group: it takes everything
-    sums[5, 0] = 1                            # a tiny group beside large ones keeps >= 1 unit
-    counts = np.full(50, 100)
-    counts[6] = learned.MIN_CELL_SAMPLES - 1  # too few samples
-    t = learned.make_tables(sums, counts)
-    assert t.dtype == np.uint32 and t.shape == (50, 18)
-    total = 1 << learned.TABLE_BITS
-    q = learned.table_pmf(t)
-    for c in range(50):
-        if c in (3, 6):
-            assert not t[c].any()
-            continue
-        assert t[c, 0] == 0 and t[c, -1] == total
-        assert np.all(np.diff(t[c].astype(np.int64)) >= 0)
-        # Positive sums get positive probability, zero sums none.
-        assert np.all((q[c] > 0) == (sums[c] > 0))
-        s = sums[c].astype(np.float64)
-        np.testing.assert_allclose(q[c], s / s.sum(), atol=18 / total)
-    assert q[4, 5] == 1.0
+def test_tables_from_counts():
+    tree = build_light_tree(random_lights(300, seed=3))
+    lay = learned.build_layout(tree, [-5, -5, -5], [5, 5, 5], cells=8)
+    g = lay.num_groups
+    trials = np.zeros((8, learned.MAX_GROUPS), np.uint32)
+    hits = np.zeros_like(trials)
+    trials[1, :g] = 100                       # cell 1: every group tried, none arrives
+    trials[2, :g] = 100
+    hits[2, :g] = 100                         # cell 2: all arrive
+    trials[3, 0] = 9                          # cell 3: group 0 tried 9 times, 4 arrived
+    hits[3, 0] = 4
+    t = learned.make_tables(trials, hits, lay)
+    assert t.shape == (8, LEARNED_NODES) and t.dtype == np.uint8
+    # Past the layout's nodes, and everywhere in an untried cell: a factor of 1.
+    assert np.all(t[:, lay.num_nodes:] == LEARNED_FACTOR_ONE)
+    assert np.all(t[0] == LEARNED_FACTOR_ONE)
+    # Nothing arrives: the floor, never 0. Everything arrives: 1.
+    assert np.all(t[1, :lay.num_nodes] == LEARNED_FACTOR_MIN)
+    assert np.all(t[2, :lay.num_nodes] == LEARNED_FACTOR_ONE)
+    # (4 + 1) / (9 + 1) at group 0's node and every ancestor (they hold only those counts).
+    x = lay.group_node[0]
+    above = np.flatnonzero(lay.node_groups[:, 0])
+    assert x in above and 0 in above
+    assert np.all(t[3, above] == round(0.5 * LEARNED_FACTOR_ONE))
+    others = np.setdiff1d(np.arange(lay.num_nodes), above)
+    assert np.all(t[3, others] == LEARNED_FACTOR_ONE)
 
 
-def test_schedule_cuts_passes_at_powers_of_two():
+def test_schedule_cuts_passes_at_powers_of_two_until_learning_stops():
     assert learned.learning_boundaries(1) == []
     assert learned.learning_boundaries(9) == [1, 2, 4, 8]
-    assert learned.split_at_boundaries(0, 1) == [(0, 1)]
+    assert learned.learning_boundaries(10**6)[-1] == LEARNED_UNTIL
     assert learned.split_at_boundaries(0, 10) == [(0, 1), (1, 1), (2, 2), (4, 4), (8, 2)]
-    assert learned.split_at_boundaries(5, 2) == [(5, 2)]
     assert learned.split_at_boundaries(6, 20) == [(6, 2), (8, 8), (16, 10)]
-    for s0 in range(40):
-        for k in range(1, 40):
+    assert learned.split_at_boundaries(LEARNED_UNTIL, 1000) == [(LEARNED_UNTIL, 1000)]
+    for s0 in range(70):
+        for k in range(1, 70):
             pieces = learned.split_at_boundaries(s0, k)
             assert sum(c for _, c in pieces) == k and pieces[0][0] == s0
-            for a, c in pieces:       # no piece spans a power of two
-                assert (a + c - 1).bit_length() == a.bit_length() or a == 0 and c == 1
+            for a, c in pieces:       # no piece spans a power of two below LEARNED_UNTIL
+                for b in learned.learning_boundaries(10**6):
+                    assert not (a < b < a + c)
+
+
+def _light_scene(lights):
+    from manylights.scene.model import Scene, Sensor
+    return Scene(path=None, sensor=Sensor(np.eye(4), 40.0, "x", 4, 4, 1), lights=lights)
+
+
+def test_untrained_is_the_tree_and_a_learned_table_changes_the_pmf(ctx_factory):
+    ctx = ctx_factory()
+    scene = _light_scene(random_lights(200, seed=5))
+    rng = np.random.default_rng(2)
+    pts = np.concatenate([rng.uniform(-4, 4, (16, 3)), np.tile([0, 1.0, 0], (16, 1)),
+                          np.full((16, 3), 0.5)], axis=1)
+    tree = SamplerHarness(ctx, scene, "tree").pmfs(pts)
+    h = SamplerHarness(ctx, scene, "learned")
+    h.set_learned_table(np.full((LEARNED_CELLS, LEARNED_NODES), LEARNED_FACTOR_ONE, np.uint8))
+    assert np.array_equal(h.pmfs(pts), tree)          # bit for bit: factors of exactly 1
+    h.set_learned_table(rng.integers(LEARNED_FACTOR_MIN, LEARNED_FACTOR_ONE + 1,
+                                     (LEARNED_CELLS, LEARNED_NODES), dtype=np.uint8))
+    steered = h.pmfs(pts)
+    assert np.all((steered > 0) == (tree > 0))        # the same support
+    np.testing.assert_allclose(steered.sum(axis=1), 1.0, atol=1e-5)
+    assert np.abs(steered - tree).max() > 0.05        # and a different choice
+
+
+@pytest.fixture(scope="module")
+def rooms():
+    """A small rooms scene (3 x 3 rooms, 3 x 3 lights each), emitters hidden."""
+    scene = parse_scene_string(rooms_xml(RoomsSpec(rooms=3, grid=3, width=64, height=48)),
+                               path="<rooms>")
+    scene.hide_emitters = True
+    return scene
+
+
+def test_image_does_not_depend_on_the_pass_size(rooms):
+    ds = DeviceScene(rooms)
+    r = ds.renderer(RenderOptions("learned"))
+    a = render(rooms, r.options, spp=40, seed=3, renderer=r, pass_size=40)
+    b = render(rooms, r.options, spp=40, seed=3, renderer=r, pass_size=3)
+    c = render(rooms, r.options, spp=40, seed=3, renderer=r, pass_size=7, device_sums=False)
+    for x in (b, c):
+        assert np.array_equal(a.mean, x.mean) and np.array_equal(a.variance, x.variance)
+    assert a.metadata["learned_updates"] == learned.learning_boundaries(40)
+    # The first 16 samples of 40 are the image of a 16-spp render: learning is a function of
+    # the sample index only.
+    d = render(rooms, r.options, spp=16, seed=3, renderer=r, pass_size=5)
+    e = render(rooms, r.options, spp=16, seed=3, renderer=r, pass_size=16)
+    assert np.array_equal(d.mean, e.mean)
+
+
+def test_learning_sends_more_shadow_rays_to_lights_that_arrive(rooms):
+    """The visible share (shadow rays that reach their light) of learned against tree at
+    equal samples: learning switched off (every factor 1) would give tree's share exactly."""
+    ds = DeviceScene(rooms)
+    share = {}
+    for est in ("tree", "learned"):
+        r = ds.renderer(RenderOptions(est))
+        res = render(rooms, r.options, spp=64, seed=1, renderer=r)
+        share[est] = res.metadata["visible_share"]
+    assert share["learned"] > share["tree"] + 0.05, share
+
+
+def test_learned_agrees_with_all(rooms):
+    """Whole-image mean of learned against `all` (N shadow rays a sample: low variance), per
+    channel: |z| < 3.29 (two-sided 0.001). The relative standard error is asserted below 1 %,
+    so a 4.5 % bias would be found with probability >= 0.99."""
+    ds = DeviceScene(rooms)
+    res = {}
+    for est, spp in (("all", 32), ("learned", 256)):
+        r = ds.renderer(RenderOptions(est, mis=True))
+        res[est] = render(rooms, r.options, spp=spp, seed=11, renderer=r)
+    for c in range(3):
+        m = {k: v.mean[..., c].mean() for k, v in res.items()}
+        se = {k: np.sqrt(v.variance[..., c].sum()) / v.mean[..., c].size for k, v in res.items()}
+        s = np.hypot(se["all"], se["learned"])
+        assert s / m["all"] < 0.01
+        assert abs(m["learned"] - m["all"]) / s < 3.29, (c, m, s)
+
+
+def test_cluster_and_resume_are_refused(rooms):
+    from manylights.errors import ManylightsError
+    from manylights.renderer.accumulate import Accumulator
+    from manylights.renderer.distributed import render_distributed
+    with pytest.raises(ManylightsError, match="cluster"):
+        render_distributed(rooms, "learned", cluster="local:1", spp=2)
+    acc = Accumulator(rooms.sensor.width * rooms.sensor.height)
+    with pytest.raises(ManylightsError, match="resume"):
+        render(rooms, "learned", spp=4, accumulator=acc, start_sample=2)

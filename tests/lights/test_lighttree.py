@@ -440,7 +440,7 @@ kernel void tree_importance(global const LightTreeNode *tree, int num_nodes,
 """
 DEFINES = ("ESTIMATOR_TREE", "ESTIMATOR_SELECTS_ONE", "HAVE_LIGHT_PARALLELOGRAM",
            "HAVE_LIGHT_TRIANGLE", "HAVE_LIGHT_POINT")
-FILES = list(COMMON_HEAD) + ["lights/tree.cl", "lights/select_one.cl"]
+FILES = list(COMMON_HEAD) + ["lights/tree_descent.cl", "lights/tree.cl", "lights/select_one.cl"]
 
 
 class TreeDevice:
