@@ -1,4 +1,4 @@
-"""Peak host memory of a 10^6-light scene with the `tree` estimator (issue #7's target: at most
+"""Peak host memory of a 10^6-light scene with the `tree` estimator (target: at most
 1 GB), built through the Python API (no scene file), stage by stage:
 
 1. the scene: N square area lights facing down over a floor (as `manylights generate`

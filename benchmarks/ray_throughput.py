@@ -56,7 +56,7 @@ RAY_RECORD_DTYPE = np.dtype([("o", "<f4", (3,)), ("tmin", "<f4"),
 assert RAY_RECORD_DTYPE.itemsize == 32
 LOCAL_SIZE = 64            # the renderer's work-group size (manylights.renderer.passes.LOCAL_SIZE)
 AGREEMENT_TARGET = 0.999   # share of rays both tracers must agree on
-TARGET_SHADOW_RATIO = 0.5  # issue 7: shadow rays/s per thread >= 0.5x Embree's per thread
+TARGET_SHADOW_RATIO = 0.5  # shadow rays/s per thread >= 0.5x Embree's per thread
 
 
 # ---------------------------------------------------------------------------------------------

@@ -22,7 +22,7 @@ the plan's cheapest run already does better, so the time is an upper bound).
 References take minutes; they are kept in --cache (a temporary folder by default), keyed by
 scene, size, spp, seed and the program's cache key.
 
-Scenes: cornell-36 (the seed's scene, 36 lights over two decades) and cornell-1000 (its
+Scenes: cornell-36 (the canonical scene, 36 lights over two decades) and cornell-1000 (its
 geometry with the ceiling lights replaced by a 40 x 25 grid of 1,000 small lights whose
 powers are log-uniform over four decades, built here through the API).
 """

@@ -9,7 +9,7 @@
  * NaN (the slab test relies on it for 0 * inf), vload/vstore need only element alignment.
  * A macro maps each builtin name onto its version (PoCL's headers define the names as macros
  * too, hence the #undef), so every file below uses them unchanged. The host asks for them
- * (-DINLINE_BUILTINS, manylights.kernels.device_options) on PoCL's CPU device only: they use
+ * (-DINLINE_BUILTINS, manylights.renderer.program.device_options) on PoCL's CPU device only: they use
  * clang's overloadable attribute and builtins, and other compilers inline their own. */
 
 #ifdef INLINE_BUILTINS

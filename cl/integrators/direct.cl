@@ -38,7 +38,7 @@ float3 radiance(const Scene *s, Ray ray, Rng *rng, Counters *counters)
     if (occluded(s, r))
         return L;
 #else
-    /* Nearly every triangle emits (manylights.kernels.EMITTER_BVH_MAX_SHARE): the emitters'
+    /* Nearly every triangle emits (manylights.renderer.program.EMITTER_BVH_MAX_SHARE): the emitters'
      * BVH would be the scene's, so one closest hit. */
     Hit he = intersect_closest(s, r);
     if (he.tri == NO_HIT)

@@ -1,4 +1,4 @@
-/* all: one shadow ray to every light, no choice (the seed's direct_illumination). For MIS
+/* all: one shadow ray to every light, no choice (the exhaustive estimator). For MIS
  * every light is "chosen" with probability 1. */
 
 float nee_light_pmf(const Scene *s, const ShadingPoint *sp, int light)

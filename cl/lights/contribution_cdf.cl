@@ -1,4 +1,4 @@
-/* contribution-cdf: the seed's literal variant of `contribution`: the same per-light weights,
+/* contribution-cdf: the literal variant of `contribution` (a CDF per point, as the original assignment described it): the same per-light weights,
  * normalised into an explicit per-point CDF (a scratch array of N floats per work-item), and
  * the first entry >= u found by binary search. Kept to measure against the streaming
  * reservoir. Its CDF is float32 (compensated running sum) and u has 24 bits, so lights

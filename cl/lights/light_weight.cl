@@ -1,5 +1,5 @@
 /* The unoccluded contribution of a whole light to a Lambertian shading point, as one number:
- * the importance `contribution` and `contribution-cdf` choose lights by (the seed's
+ * the importance `contribution` and `contribution-cdf` choose lights by (OSPRay's
  * Light_SampleRes.weight, made exact and deterministic so pmf(point, light) can be evaluated
  * again for MIS). For an area light it is luminance(albedo * L / pi) times the cosine-weighted
  * solid angle of the light's part above the horizon, by Lambert's polygon formula after

@@ -1,4 +1,4 @@
-/* uniform: every light with pmf 1/N (the seed's direct_illumination_1L). */
+/* uniform: every light with pmf 1/N (one light chosen at random). */
 
 LightChoice light_sampler_sample(const Scene *s, const ShadingPoint *sp, float2 u)
 {

@@ -1,4 +1,4 @@
-"""Memory limits (issue 6, items 5 and 6): estimates of what a scene and a pass need,
+"""Memory limits: estimates of what a scene and a pass need,
 refusals before allocating, and the device's out-of-memory errors as one-line errors."""
 
 import subprocess

@@ -47,7 +47,7 @@ def test_explicit_array_is_checked():
 
 
 def test_rectangles_split_like_the_seed():
-    """The seed's `x < width / 2` (integer division), for even and odd widths."""
+    """The half-red plan's `x < width / 2` (integer division), for even and odd widths."""
     for w in (48, 47):
         m = rect_map(w, 5, [(0, 0, 0.5, 1, 0)], background=1)
         x = np.arange(w)
