@@ -27,6 +27,9 @@ from manylights.renderer.options import RenderOptions
 MIN_TRIAL_PIXELS = 8
 # Standard errors by which a candidate must beat the pilot's to replace it in a region.
 SWITCH_Z = 2.0
+# Candidates whose score is within this share of the lowest are taken as equally good: the
+# first of them in the candidates' order is chosen (a steady choice).
+TOLERANCE = 0.1
 
 
 def trial_pixels(width: int, height: int, stride: int) -> np.ndarray:
@@ -116,11 +119,12 @@ def choose_estimators(trials: list[Trial], trial_region: np.ndarray, region_ids,
 
     The choice is steady rather than the lowest score: a few 4-sample pixels, with
     heavy-tailed variances, often rank two close candidates either way, so that two runs
-    would pick differently. The plausible candidates are those whose score is not above the
-    lowest one's by SWITCH_Z standard errors (`_ratio_bounds`, paired on the trial pixels);
-    the region takes `keep` (the pilot's, whose samples it keeps; its score multiplied by
-    discount[rid] <= 1) if it is plausible, else the first plausible one in the trials'
-    order. Also, per region, each candidate's score over the chosen one's (1: the chosen)."""
+    would pick differently. The region takes `keep` (the pilot's, whose samples it keeps;
+    its score multiplied by discount[rid] <= 1) if its score is within TOLERANCE of the
+    lowest or not above it by SWITCH_Z standard errors (paired on the trial pixels: a switch
+    on a few noisy pixels would cost the pilot's samples), else the first candidate in the
+    trials' order whose score is within TOLERANCE of the lowest. Also, per region, each
+    candidate's score over the chosen one's (1: the chosen)."""
     choice, scores = {}, {}
     for rid in region_ids:
         where = trial_region == rid
@@ -198,11 +202,12 @@ def _steady_choice_batch(x: np.ndarray, keep: int | None) -> tuple[np.ndarray, n
     # As _ratio_bounds: a zero mean is certain either way; fewer than two pixels, no bound.
     lower = np.where(my <= 0, np.where(mx > 0, np.inf, 0.0),
                      np.where((mx <= 0) | (nb < 2), 0.0, lower))
-    plausible = eligible & ((np.arange(k_n)[:, None] == best[None]) | (lower <= 1.0))
-    first = np.argmax(plausible, axis=0)                      # the first plausible
+    near = eligible & (cost <= (1.0 + TOLERANCE) * cost[best, draws][None])
+    first = np.argmax(near, axis=0)                           # the first near the lowest
     choice = first
     if keep is not None:
-        choice = np.where(plausible[keep], keep, first)
+        keep_ok = near[keep] | (eligible[keep] & (lower[keep] <= 1.0))
+        choice = np.where(keep_ok, keep, first)
         choice = np.where(eligible[keep], choice, -1)
     choice = np.where(eligible.any(axis=0), choice, -1)
     return choice, cost

@@ -28,13 +28,17 @@ from manylights.selective.records import options_record
 
 
 # Renderers whose kernels have been launched once (PoCL makes a kernel's machine code at
-# its first launch): a warm-up's seconds are start-up, not render time.
-_WARM: "weakref.WeakSet[Renderer]" = weakref.WeakSet()
+# its first launch), with the seconds of their smallest trial (PROBE_PIXELS pixels x
+# PROBE_SAMPLES samples, timed after that launch): a warm-up's seconds are start-up, not
+# render time, and a trial that could not afford even that much of a candidate skips it.
+_WARM: "weakref.WeakKeyDictionary[Renderer, float]" = weakref.WeakKeyDictionary()
+PROBE_PIXELS = 8
+PROBE_SAMPLES = 4
 
 
 def warm_up(renderer: Renderer) -> None:
     """Launch each of the renderer's kernels once, on a few pixels into accumulators of
-    their own (nothing of the image), unless it has been launched before."""
+    their own (nothing of the image), and time the smallest trial, unless done before."""
     if renderer in _WARM:
         return
     pixels = renderer.all_pixels[:min(LOCAL_SIZE, renderer.num_pixels)]
@@ -42,7 +46,15 @@ def warm_up(renderer: Renderer) -> None:
     if renderer.sums_kernel is not None:
         sums = DeviceSums(renderer, Accumulator(len(pixels)))
         renderer.run_pass_sums(sums, 0, 0, 1, pixels, by_item=True)
-    _WARM.add(renderer)
+    probe = pixels[:PROBE_PIXELS]
+    t0 = time.perf_counter()
+    renderer.run_pass(0, 0, PROBE_SAMPLES, probe)
+    _WARM[renderer] = time.perf_counter() - t0
+
+
+def probe_seconds(renderer: Renderer) -> float | None:
+    """The seconds of the renderer's smallest trial (warm_up), None if not warmed up."""
+    return _WARM.get(renderer)
 
 
 class Renderers:
@@ -62,8 +74,8 @@ class Renderers:
         if r is None:
             t0 = time.perf_counter()
             r = self.by_options[options] = self.ds.renderer(options)
+            warm_up(r)
             if self.clock is not None:
-                warm_up(r)
                 self.clock.add_startup(time.perf_counter() - t0)
         return r
 

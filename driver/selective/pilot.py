@@ -5,10 +5,11 @@ and cut at quantiles, is the region map. manylights.selective.budget and
 manylights.selective.heldout decide the rest from what is measured here.
 
 The trial's cost is bounded: its seconds are at most VarianceMap.trial_share of the budget,
-an equal part for each candidate. Each candidate first renders a probe of a few trial
-pixels, which measures its seconds per sample, then as many more as its part allows, in
-the trial's list order (a fixed shuffle of the grid, so that any first part of it covers
-the whole image). With held-out decisions the trial's samples are a stream of their own
+an equal part for each candidate. A candidate whose smallest trial, timed at start-up
+(jobs.warm_up), would take longer than its part is skipped, and said so; each other one
+first renders a probe of a few trial pixels, which measures its seconds per sample, then as
+many more as its part allows, in the trial's list order (a fixed shuffle of the grid, so
+that any first part of it covers the whole image). With held-out decisions the trial's samples are a stream of their own
 (another seed): the image never uses them, and nothing the trial decides depends on the
 samples a pixel keeps."""
 
@@ -28,7 +29,9 @@ from manylights.selective.allocation import (Trial, choice_flip_rate, choose_est
                                              image_tile_order, morton_code, option_label,
                                              trial_pixels)
 from manylights.selective.clock import Clock, Phase
-from manylights.selective.jobs import Job, Renderers, job_pass_size, render_jobs
+from manylights.selective.jobs import (PROBE_PIXELS as SMALLEST_PIXELS, PROBE_SAMPLES,
+                                       Job, Renderers, job_pass_size, probe_seconds,
+                                       render_jobs)
 from manylights.selective.maps import box_filter, held_out_mean, id_dtype, relative_variance
 from manylights.selective.plan import Plan
 
@@ -157,21 +160,29 @@ def _trial(plan: Plan, scene: Scene, default: RenderOptions, renderers: Renderer
         jobs[i].append(job)
         rendered[i] = end
 
+    # Each candidate's smallest trial, as timed at start-up: its seconds per sample for a
+    # budget in samples, and whether the candidate's part of the trial can afford it.
+    smallest = [probe_seconds(renderers.get(o)) for o in cands]
+    smallest = [math.inf if t is None else t for t in smallest]
+    share = math.inf
+    if cands:
+        rates = [t / (SMALLEST_PIXELS * PROBE_SAMPLES) for t in smallest]
+        share = vm.trial_share * budget_seconds_at(float(np.median(rates))) / len(cands)
+    scale = vm.pilot_spp / PROBE_SAMPLES
+    skipped = [smallest[i] * scale > share for i in range(len(cands))]
     for i, o in enumerate(cands):
-        render_chunk(i, _probe_pixels(o, scene, len(order)))
+        if not skipped[i]:
+            render_chunk(i, _probe_pixels(o, scene, len(order)))
 
     def rate(i):
         js = jobs[i]
         n = sum(j.rendered() for j in js)
         return sum(j.tally.seconds for j in js) / max(n, 1)
 
-    share = math.inf
-    if cands:
-        share = vm.trial_share * budget_seconds_at(float(np.median([rate(i) for i in
-                                                                    range(len(cands))])))
-        share /= len(cands)
     for k in range(TRIAL_ROUNDS):
         for i in range(len(cands)):
+            if skipped[i]:
+                continue
             spent = sum(j.tally.seconds for j in jobs[i])
             allowed = rendered[i] + int(max(share - spent, 0.0) / (rate(i) * vm.pilot_spp))
             allowed = min(len(order), allowed)
@@ -187,9 +198,16 @@ def _trial(plan: Plan, scene: Scene, default: RenderOptions, renderers: Renderer
         # The chunks' seconds per sample, the probe's aside (its launch is mostly overhead).
         rates = [j.tally.seconds / j.rendered() for j in js[1:] if j.rendered()]
         spread = float(np.std(np.log(rates))) if len(rates) > 1 else 0.0
-        t = Trial(o, option_label(o, default), a, seconds / max(k, 1), spread)
-        trials.append(t)
+        if k:
+            per_sample = seconds / k
+        else:
+            per_sample = smallest[len(trials)] / (SMALLEST_PIXELS * PROBE_SAMPLES)
+        t = Trial(o, option_label(o, default), a, per_sample, spread)
         records.append({"label": t.label, **renderers.record(o),
+                        "skipped": (f"its smallest trial ({SMALLEST_PIXELS} pixels x "
+                                    f"{vm.pilot_spp} samples, {smallest[len(trials)] * scale:.3g}"
+                                    f" s at start-up) is over its share"
+                                    if skipped[len(trials)] else None),
                         "samples": k, "trial_pixels": n,
                         "kernel_seconds": sum(j.tally.kernel_seconds for j in js),
                         "seconds": seconds,
@@ -198,6 +216,7 @@ def _trial(plan: Plan, scene: Scene, default: RenderOptions, renderers: Renderer
                         "seconds_spread": spread,
                         "mean_relvar_per_sample": float(np.nanmean(a)) if n else None,
                         "relvar_x_seconds": t.cost()})
+        trials.append(t)
     return _TrialRun(cands, raw, order, accs, rendered, trials, records, samples, tseed,
                      share)
 
@@ -235,14 +254,13 @@ def variance_pilot(scene: Scene, plan: Plan, base: RenderOptions, renderers: Ren
     if explicit is not None:
         popts, chosen_by = explicit, "map.variance.estimator"
     elif trial.trials:
-        # The pilot's estimator: the plan's default where it is plausibly the best over
-        # the whole image, else the first plausible candidate (a steady choice).
-        keep = cands.index(default) if default in cands else None
+        # The pilot's estimator: the first candidate within allocation.TOLERANCE of the
+        # best score over the whole image (a steady choice).
         everywhere = np.zeros(len(tpix), np.int64)
         fallback = int(np.argmin([t.cost() for t in trial.trials]))
-        pick, scores = choose_estimators(trial.trials, everywhere, [0], fallback, keep)
+        pick, scores = choose_estimators(trial.trials, everywhere, [0], fallback)
         popts, chosen_by = cands[pick[0]], "trial"
-        flip = choice_flip_rate(trial.trials, everywhere, [0], fallback, pick, keep)
+        flip = choice_flip_rate(trial.trials, everywhere, [0], fallback, pick)
         choice_record = {**scores[0], "flip_rate": flip[0]}
     else:
         popts, chosen_by = default.validate(), "default"

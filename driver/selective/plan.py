@@ -153,12 +153,14 @@ class VarianceMap:
     def candidates(self, base: RenderOptions) -> list[tuple[dict, RenderOptions]]:
         """Each candidate as (its keys, RenderOptions over `base`), in order, a candidate
         whose options an earlier one already has dropped; "registry" is every registered
-        estimator, in the registry's order, with the entry's other keys."""
-        from manylights.lights.registry import REGISTRY
+        estimator with the entry's other keys, the cheapest per estimate first (the order
+        breaks ties between candidates that score alike: allocation.choose_estimators)."""
         out = []
         for c in self.estimators:
             c = dict(c)
-            names = list(REGISTRY) if c["estimator"] == REGISTRY_CANDIDATES else [c["estimator"]]
+            names = (registry_order(replace(base, **{k: v for k, v in c.items()
+                                                     if k != "estimator"}))
+                     if c["estimator"] == REGISTRY_CANDIDATES else [c["estimator"]])
             for name in names:
                 keys = {**c, "estimator": name}
                 o = replace(base, **keys).validate()
@@ -168,6 +170,18 @@ class VarianceMap:
 
     def candidate_options(self, base: RenderOptions) -> list[RenderOptions]:
         return [o for _, o in self.candidates(base)]
+
+
+# The number of lights the registry's relative costs are read at, to order its estimators.
+ORDER_LIGHTS = 1024
+
+
+def registry_order(base: RenderOptions) -> list[str]:
+    """Every registered estimator, by its relative cost per estimate (registry) at
+    ORDER_LIGHTS lights with `base`'s options, then by the registry's order."""
+    from manylights.lights.registry import REGISTRY
+    return sorted(REGISTRY, key=lambda name: REGISTRY[name].relative_cost(
+        ORDER_LIGHTS, replace(base, estimator=name)))
 
 
 @dataclass

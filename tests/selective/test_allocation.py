@@ -63,26 +63,27 @@ def test_choose_estimators_compares_on_each_regions_own_pixels():
     trials[1].seconds_per_sample = 1 / 3
     assert choose_estimators(trials, region, [0], fallback=0)[0] == {0: 1}
     # The pilot's candidate keeps its samples: its score is discounted before comparing.
-    trials[1].seconds_per_sample = 0.45            # B 10 % better than A in region 0
-    assert choose_estimators(trials, region, [0], 0, keep=0, discount={0: 0.8})[0] == {0: 0}
-    assert choose_estimators(trials, region, [0], 0, keep=0, discount={0: 0.95})[0] == {0: 1}
+    trials[1].seconds_per_sample = 0.4             # B 20 % better than A in region 0
+    assert choose_estimators(trials, region, [0], 0, keep=0, discount={0: 0.75})[0] == {0: 0}
+    assert choose_estimators(trials, region, [0], 0, keep=0, discount={0: 1.0})[0] == {0: 1}
+    # Within TOLERANCE of each other, the first in the trials' order (or the kept one).
+    trials[1].seconds_per_sample = 0.47            # B 6 % better
+    assert choose_estimators(trials, region, [0], 0)[0] == {0: 0}
+    assert choose_estimators(trials[::-1], region, [0], 0)[0] == {0: 0}   # B first now
 
 
 def test_choose_estimators_keeps_the_pilots_unless_the_trial_is_conclusive():
     """Per-pixel variances from 8 samples are noisy: on few pixels another candidate must
-    beat the pilot's by SWITCH_Z standard errors of the paired differences."""
+    beat the pilot's by SWITCH_Z standard errors of the paired differences, or by more than
+    TOLERANCE."""
     rng = np.random.default_rng(3)
     n = 20
     region = np.zeros(n, int)
     base = rng.lognormal(0, 1, n)                # the pixels' own spread, shared by both
     noisy = base * rng.lognormal(0, 1.0, n)      # B: 8-sample estimates, no better on average
-    trials = [_trial("A", base, 1.0), _trial("B", noisy * 0.9 * base.mean() / noisy.mean(), 1.0)]
-    # B's mean is lower, not significantly: both are plausible, and the first in the trials'
-    # order is taken whichever of them this draw happens to rank first (a steady choice).
-    assert choose_estimators(trials, region, [0], 0)[0] == {0: 0}
-    assert choose_estimators(trials[::-1], region, [0], 0)[0] == {0: 0}    # B first now
+    trials = [_trial("A", base, 1.0), _trial("B", noisy * 0.8 * base.mean() / noisy.mean(), 1.0)]
+    assert choose_estimators(trials, region, [0], 0)[0] == {0: 1}          # B's mean is lower
     assert choose_estimators(trials, region, [0], 0, keep=0)[0] == {0: 0}  # not significantly
-    assert choose_estimators(trials, region, [0], 0, keep=1)[0] == {0: 1}
     trials[1] = _trial("B", base * 0.5, 1.0)     # twice as good on every pixel
     assert choose_estimators(trials, region, [0], 0, keep=0)[0] == {0: 1}
 
@@ -209,8 +210,8 @@ def test_the_choice_is_steady_and_its_flip_rate_says_how_steady():
     assert choice_flip_rate(clear, region, [0], 0, choice) == {0: 0.0}
     # Two candidates alike but for noise: the lowest mean would flip half the time between
     # redraws; the steady rule takes the first plausible one nearly always.
-    tie = [_trial("A", base * rng.lognormal(0, 0.8, n), 1.0),
-           _trial("B", base * rng.lognormal(0, 0.8, n), 1.0)]
+    tie = [_trial("A", base * rng.lognormal(0, 0.5, n), 1.0),
+           _trial("B", base * rng.lognormal(0, 0.5, n), 1.0)]
     choice, _ = choose_estimators(tie, region, [0], 0)
     assert choice == {0: 0}
     assert choice_flip_rate(tie, region, [0], 0, choice)[0] < 0.1

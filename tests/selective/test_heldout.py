@@ -169,12 +169,18 @@ def test_budget_seconds_is_checked():
 def test_registry_candidates_include_every_estimator(scene, ds):
     p = plan(budget=12, rounds=1, estimators=("registry",), trial_share=0.05)
     names = [o.estimator for o in p.map.candidate_options(p.default_options())]
-    assert names == list(REGISTRY) and "tree" in names
+    assert sorted(names) == sorted(REGISTRY) and "tree" in names
     res = render_selective(scene, p, seed=1, device_scene=ds)
     labels = [t["label"] for t in res.metadata["pilot"]["trial"]]
-    assert labels == list(REGISTRY)
-    # Costly candidates render fewer trial pixels; none fewer than its probe.
-    assert all(t["trial_pixels"] >= 8 for t in res.metadata["pilot"]["trial"])
+    assert labels == names
+    # Costly candidates render fewer trial pixels, none fewer than its probe; one whose
+    # smallest trial would not fit in its share is skipped, and the record says why.
+    for t in res.metadata["pilot"]["trial"]:
+        if t["skipped"]:
+            assert t["trial_pixels"] == 0 and t["samples"] == 0 and "over its share" in t["skipped"]
+        else:
+            assert t["trial_pixels"] >= 8 and t["samples"] == 4 * t["trial_pixels"]
+    assert sum(not t["skipped"] for t in res.metadata["pilot"]["trial"]) >= 3
     assert res.metadata["nonfinite_samples"] == 0
 
 

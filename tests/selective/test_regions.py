@@ -146,10 +146,14 @@ def test_shipped_plans_load():
     assert set(var.regions) == set(range(var.map.num_regions))
     assert all(r.spp == "auto" for r in var.regions.values())
     assert all(r.estimator == "auto" for r in var.regions.values())
-    # "registry": every registered estimator, in the registry's order, then RIS 2 and 4.
+    # "registry": every registered estimator, the cheapest per estimate first, then RIS 2
+    # and 4.
     from manylights.lights.registry import REGISTRY
+    from manylights.selective.plan import registry_order
     cands = var.map.candidate_options(var.default_options())
-    assert [o.estimator for o in cands[:len(REGISTRY)]] == list(REGISTRY)
+    order = [o.estimator for o in cands[:len(REGISTRY)]]
+    assert order == registry_order(var.default_options()) and set(order) == set(REGISTRY)
+    assert order[-1] == "all" and order.index("power") < order.index("ris")
     assert RenderOptions("power") in cands and RenderOptions("tree") in cands
     assert [o.candidates for o in cands[len(REGISTRY):]] == [2, 4]
     assert var.map.decisions == "held-out" and var.map.trial_share == 0.05
