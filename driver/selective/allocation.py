@@ -25,6 +25,10 @@ from manylights.renderer.options import RenderOptions
 # A region's estimator is chosen from its own trial pixels only when it has this many;
 # with fewer it takes the pilot's (a handful of 8-sample pixels cannot rank estimators).
 MIN_TRIAL_PIXELS = 8
+# A candidate is compared only where it rendered at least this share of the trial pixels
+# the best-covered one did: one whose share of the trial bought a few pixels only is too
+# costly to win, and too poorly measured to rank (its few pixels may all be dark).
+MIN_PIXEL_SHARE = 0.1
 # Standard errors by which a candidate must beat the pilot's to replace it in a region.
 SWITCH_Z = 2.0
 # Candidates whose score is within this share of the lowest are taken as equally good: the
@@ -115,9 +119,11 @@ def choose_estimators(trials: list[Trial], trial_region: np.ndarray, region_ids,
     """For each region id, the index into `trials` of its candidate, from each candidate's
     relative variance x cost on the region's trial pixels (`trial_region`: each trial
     pixel's region id), two candidates compared on the pixels both rendered; `fallback`
-    where a region has fewer than MIN_TRIAL_PIXELS of them.
+    where a region has fewer than MIN_TRIAL_PIXELS of them (a candidate with fewer, or
+    with less than MIN_PIXEL_SHARE of the best-covered one's, is not compared there).
 
-    The choice is steady rather than the lowest score: a few 4-sample pixels, with
+    A score is pessimistic: the mean raised by SWITCH_Z standard errors of it. The choice
+    is steady rather than the lowest score: a few 4-sample pixels, with
     heavy-tailed variances, often rank two close candidates either way, so that two runs
     would pick differently. The region takes `keep` (the pilot's, whose samples it keeps;
     its score multiplied by discount[rid] <= 1) if its score is within TOLERANCE of the
@@ -166,7 +172,7 @@ def _steady_choice_batch(x: np.ndarray, keep: int | None) -> tuple[np.ndarray, n
     ok = np.isfinite(x)
     v = np.where(ok, x, 0.0)
     count = ok.sum(axis=2)                                    # (K, D)
-    eligible = count >= MIN_TRIAL_PIXELS
+    eligible = (count >= MIN_TRIAL_PIXELS) & (count >= MIN_PIXEL_SHARE * count.max(axis=0))
     draws = np.arange(d_n)
     # The reference: the eligible candidate that rendered most (the first of equals).
     ref = np.argmax(np.where(eligible, count, -1), axis=0)    # (D,)
@@ -185,6 +191,15 @@ def _steady_choice_batch(x: np.ndarray, keep: int | None) -> tuple[np.ndarray, n
         ref_mean = (v_ref * ok_ref).sum(axis=1) / ok_ref.sum(axis=1)
         own_mean = (v * ok).sum(axis=2) / np.maximum(count, 1)
         cost = np.where(m_r > 0, m_k / m_r * ref_mean[None], own_mean)
+    # Pessimistic: each score raised by SWITCH_Z relative standard errors of its own mean
+    # (its pixels' spread): a few samples per pixel mostly miss the rare bright samples of a
+    # poor candidate (uniform on many lights), whose mean then comes out low but whose
+    # spread, from the pixels that did draw them, does not.
+    with np.errstate(invalid="ignore", divide="ignore"):
+        dev = np.where(ok, v - own_mean[..., None], 0.0)
+        sd = np.sqrt((dev * dev).sum(axis=2) / np.maximum(count - 1, 1))
+        rel_se = np.where(own_mean > 0, sd / (own_mean * np.sqrt(np.maximum(count, 1))), 0.0)
+        cost = cost * (1.0 + SWITCH_Z * rel_se)
     cost = np.where(eligible, cost, np.inf)
     # Ties go to the first candidate: argmin returns the first minimum.
     best = np.argmin(cost, axis=0)                            # (D,)

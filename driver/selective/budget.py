@@ -107,6 +107,14 @@ def choose_auto_estimators(plan: Plan, pilot: Pilot, spp: dict[int, int]) -> Est
     auto = _auto_regions(plan)
     if not auto:
         return EstimatorChoice({}, {})
+    if not any(t.pixels for t in pilot.trials):
+        # No candidate could be tried within the trial's share: the pilot's everywhere.
+        raw = {"estimator": pilot.options.estimator}
+        why = "the pilot's (no candidate fitted in the trial's share)"
+        return EstimatorChoice({rid: auto_options(plan.regions[rid], pilot.options, raw)
+                                for rid in auto},
+                               {rid: {"chosen": pilot.options.estimator, "chosen_by": why,
+                                      "flip_rate": 0.0} for rid in auto})
     cands = [t.options for t in pilot.trials]
     keep = pilot.trial_of(pilot.options)
     fallback = keep if keep is not None else int(np.argmin([t.cost() for t in pilot.trials]))

@@ -40,7 +40,7 @@ from manylights.selective.allocation import allocate_levels
 from manylights.selective.clock import Clock, Phase
 from manylights.selective.jobs import Job, job_pass_size, render_jobs
 from manylights.selective.maps import held_out_mean, relative_variance
-from manylights.selective.pilot import Pilot, held_out_smooth
+from manylights.selective.pilot import Pilot, held_out_pilot, held_out_relvar
 from manylights.selective.plan import Plan
 
 # A time budget's top-up rounds: while more than this share of it is left after the
@@ -120,8 +120,8 @@ def run_rounds(plan: Plan, regions: list[AutoRegion], fixed: list[Job], acc: Acc
     floor_of = floors(plan, regions, num_pixels)
     floor = np.array([floor_of[r.rid] for r in regions], np.int64)[region_of]
     ratio = np.array([r.ratio for r in regions], np.float64)[region_of]
-    first_estimate = held_out_smooth(pilot.per_sample_relvar.reshape(h, w),
-                                     max(vm.smooth, 1)).ravel()[pixels] * ratio
+    first_estimate = held_out_pilot(pilot.acc, pilot.spp, max(vm.smooth, 1), h,
+                                    w).ravel()[pixels] * ratio
     fixed_samples = sum((j.spp - j.start) * len(j.pixels) for j in fixed)
     fixed_seconds = sum((j.spp - j.start) * len(j.pixels) * _job_cost(j, pilot) for j in fixed)
     budget_samples = plan.budget * num_pixels if not timed else None
@@ -222,25 +222,27 @@ def _jobs(reg: AutoRegion, have: np.ndarray, want: np.ndarray, seconds_per_sampl
 
 def _estimate(acc: Accumulator, pixels: np.ndarray, counts: np.ndarray, group: np.ndarray,
               inside: np.ndarray, prior: np.ndarray, radius: int, h: int, w: int) -> np.ndarray:
-    """Each auto pixel's a_i for a later round: the causal mean of the per-sample relative
-    variance of the auto pixels before it with at least two samples, of its own options
-    group where there are any such, else of any group, else `prior`."""
+    """Each auto pixel's a_i for a later round: pilot.held_out_relvar over the auto pixels
+    around it with at least two samples, of its own options group where there are any
+    such, else of any group, else `prior`."""
     mean, var = acc.mean_and_variance(pixels)
-    a = relative_variance(mean, var) * counts
-    img = np.zeros(h * w)
-    img[pixels] = a
+    m = np.zeros((h * w, 3))
+    v = np.zeros((h * w, 3))
+    m[pixels], v[pixels] = mean, var * counts[:, None]
+    m, v = m.reshape(h, w, 3), v.reshape(h, w, 3)
     measured = np.zeros(h * w, bool)
     measured[pixels] = counts >= 2
-    any_mean, any_count = held_out_mean(img.reshape(h, w), radius, measured.reshape(h, w))
-    out = np.where(any_count.ravel()[pixels] > 0, any_mean.ravel()[pixels], prior)
-    for g in np.unique(group):
-        valid = np.zeros(h * w, bool)
-        valid[pixels[group == g]] = True
-        valid &= measured
-        m, n = held_out_mean(img.reshape(h, w), radius, valid.reshape(h, w))
-        sel = group == g
-        m, n = m.ravel()[pixels[sel]], n.ravel()[pixels[sel]]
-        out[sel] = np.where(n > 0, m, out[sel])
+    a, n = held_out_relvar(m, v, radius, measured.reshape(h, w))
+    out = np.where(n.ravel()[pixels] > 0, a.ravel()[pixels], prior)
+    if len(np.unique(group)) > 1:
+        for g in np.unique(group):
+            valid = np.zeros(h * w, bool)
+            valid[pixels[group == g]] = True
+            valid &= measured
+            a, n = held_out_relvar(m, v, radius, valid.reshape(h, w))
+            sel = group == g
+            a, n = a.ravel()[pixels[sel]], n.ravel()[pixels[sel]]
+            out[sel] = np.where(n > 0, a, out[sel])
     return out
 
 

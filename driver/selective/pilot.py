@@ -121,6 +121,20 @@ class _TrialRun:
     share_seconds: float             # each candidate's bound
 
 
+def _pooled_mean(accs: list[Accumulator], n: int) -> np.ndarray:
+    """Each trial pixel's mean over every candidate's samples of it. A candidate's relative
+    variance is its variance over this mean squared, not over its own mean: with a few
+    samples, a candidate's own mean rises with the rare bright sample that raises its
+    variance, and the ratio of the two then hides how rare and bright it was (uniform on
+    many lights looked as good as the tree)."""
+    total = np.zeros((n, 3))
+    count = np.zeros(n)
+    for acc in accs:
+        total += acc.sum[:n]
+        count += acc.count[:n]
+    return total / np.maximum(count, 1)[:, None]
+
+
 def trial_order(width: int, height: int, stride: int) -> np.ndarray:
     """The trial grid (allocation.trial_pixels) in a fixed shuffled order."""
     grid = trial_pixels(width, height, stride)
@@ -190,11 +204,13 @@ def _trial(plan: Plan, scene: Scene, default: RenderOptions, renderers: Renderer
             if end > rendered[i]:
                 render_chunk(i, end)
     trials, records = [], []
+    pooled = _pooled_mean(accs, len(order))
     for o, acc, js, n in zip(cands, accs, jobs, rendered):
         k = sum(j.rendered() for j in js)
         seconds = sum(j.tally.seconds for j in js)
         a = np.full(len(order), np.nan)
-        a[:n] = relative_variance(*acc.mean_and_variance(np.arange(n))) * vm.pilot_spp
+        var = acc.mean_and_variance(np.arange(n))[1]
+        a[:n] = relative_variance(pooled[:n], var) * vm.pilot_spp
         # The chunks' seconds per sample, the probe's aside (its launch is mostly overhead).
         rates = [j.tally.seconds / j.rendered() for j in js[1:] if j.rendered()]
         spread = float(np.std(np.log(rates))) if len(rates) > 1 else 0.0
@@ -221,11 +237,35 @@ def _trial(plan: Plan, scene: Scene, default: RenderOptions, renderers: Renderer
                      share)
 
 
-def held_out_smooth(values: np.ndarray, radius: int) -> np.ndarray:
-    """maps.held_out_mean of `values` (H, W) over `radius` (the whole image's mean for an
-    image of one pixel): what held-out decisions see of a pixel."""
-    mean, count = held_out_mean(values, radius)
-    return np.where(count > 0, mean, float(np.mean(values)))
+def held_out_relvar(mean: np.ndarray, variance: np.ndarray, radius: int,
+                    valid: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """What held-out decisions see of each pixel's per-sample relative variance: its
+    neighbours' per-sample variance over its neighbours' mean squared (maps.held_out_mean
+    of each channel; relative_variance of the two), the pixel itself left out. `mean` and
+    `variance` are (H, W, 3): each pixel's mean and variance of one sample; `valid` (H, W)
+    the pixels that count. Also how many pixels each is over (0: none; it is then 0).
+
+    Pooled before the ratio, not a mean of the neighbours' own ratios: with a few samples a
+    pixel's own mean rises with the rare bright sample that raises its variance, so its own
+    ratio hides how rare and bright the sample was, and pixels whose samples missed it look
+    converged (many-1000's enclosed lights)."""
+    h, w = mean.shape[:2]
+    m = np.empty((h, w, 3))
+    v = np.empty((h, w, 3))
+    count = None
+    for ch in range(3):
+        m[..., ch], count = held_out_mean(mean[..., ch], radius, valid)
+        v[..., ch], _ = held_out_mean(variance[..., ch], radius, valid)
+    return relative_variance(m, v), count
+
+
+def held_out_pilot(acc: Accumulator, spp: int, radius: int, h: int, w: int) -> np.ndarray:
+    """held_out_relvar of a pilot of `spp` samples per pixel, (H, W) (an image of one pixel:
+    its own)."""
+    mean, var = acc.mean_and_variance()
+    m, v = mean.reshape(h, w, 3), (var * spp).reshape(h, w, 3)
+    a, count = held_out_relvar(m, v, radius)
+    return np.where(count > 0, a, relative_variance(m, v))
 
 
 def variance_pilot(scene: Scene, plan: Plan, base: RenderOptions, renderers: Renderers,
@@ -253,7 +293,7 @@ def variance_pilot(scene: Scene, plan: Plan, base: RenderOptions, renderers: Ren
     choice_record = None
     if explicit is not None:
         popts, chosen_by = explicit, "map.variance.estimator"
-    elif trial.trials:
+    elif any(t.pixels for t in trial.trials):
         # The pilot's estimator: the first candidate within allocation.TOLERANCE of the
         # best score over the whole image (a steady choice).
         everywhere = np.zeros(len(tpix), np.int64)
@@ -295,7 +335,7 @@ def variance_pilot(scene: Scene, plan: Plan, base: RenderOptions, renderers: Ren
     with Phase(clock, "map"):
         relvar_flat = relative_variance(*pilot_acc.mean_and_variance())
         if vm.held_out:
-            smoothed = held_out_smooth(relvar_flat.reshape(h, w), max(vm.smooth, 1))
+            smoothed = held_out_pilot(pilot_acc, vm.pilot_spp, max(vm.smooth, 1), h, w)
         else:
             smoothed = box_filter(relvar_flat.reshape(h, w), vm.smooth)
         cuts = np.quantile(smoothed, list(vm.quantiles))

@@ -82,7 +82,11 @@ def test_choose_estimators_keeps_the_pilots_unless_the_trial_is_conclusive():
     base = rng.lognormal(0, 1, n)                # the pixels' own spread, shared by both
     noisy = base * rng.lognormal(0, 1.0, n)      # B: 8-sample estimates, no better on average
     trials = [_trial("A", base, 1.0), _trial("B", noisy * 0.8 * base.mean() / noisy.mean(), 1.0)]
-    assert choose_estimators(trials, region, [0], 0)[0] == {0: 1}          # B's mean is lower
+    # B's mean is lower, but so noisy that its pessimistic score (raised by SWITCH_Z
+    # standard errors) is not; once B is as steady as A, its lower mean wins.
+    assert choose_estimators(trials, region, [0], 0)[0] == {0: 0}
+    steady = [_trial("A", base, 1.0), _trial("B", base * 0.8, 1.0)]
+    assert choose_estimators(steady, region, [0], 0)[0] == {0: 1}
     assert choose_estimators(trials, region, [0], 0, keep=0)[0] == {0: 0}  # not significantly
     trials[1] = _trial("B", base * 0.5, 1.0)     # twice as good on every pixel
     assert choose_estimators(trials, region, [0], 0, keep=0)[0] == {0: 1}

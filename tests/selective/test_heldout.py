@@ -16,7 +16,7 @@ from manylights.renderer.options import RenderOptions
 from manylights.renderer.passes import DeviceScene, Renderer
 from manylights.scene.mitsuba_xml import load_scene
 from manylights.selective.maps import held_out_mean, relative_variance
-from manylights.selective.pilot import TRIAL_SEED_OFFSET, held_out_smooth
+from manylights.selective.pilot import TRIAL_SEED_OFFSET, held_out_pilot
 from manylights.selective.plan import Plan, Region, VarianceMap
 from manylights.selective.render import render_selective
 
@@ -96,10 +96,10 @@ def test_held_out_mean_is_the_neighbours_mean_without_the_pixel():
 def test_the_map_comes_from_the_neighbours_and_every_pixel_is_a_full_render(scene, ds):
     p = plan(estimators=(), estimator="power")
     res = render_selective(scene, p, seed=3, device_scene=ds)
-    # The map: the quantiles of the pilot's relative variance averaged over each pixel's
-    # 5 x 5 neighbours without the pixel (the pilot: a full 4-spp render with power).
+    # The map: the quantiles of the pilot's relative variance from each pixel's 5 x 5
+    # neighbours without the pixel (the pilot: a full 4-spp render with power).
     pilot = full(scene, ds, RenderOptions("power"), 4, 3)
-    smoothed = held_out_smooth(relative_variance(pilot.mean, pilot.variance), 2)
+    smoothed = held_out_pilot(pilot.accumulator, 4, 2, H, W)
     expect = np.searchsorted(np.quantile(smoothed, Q), smoothed, side="left")
     assert np.array_equal(res.region, expect)
     # Counts per pixel, more where the error is, each pixel a full render with its count.

@@ -156,7 +156,8 @@ def test_shipped_plans_load():
     assert order[-1] == "all" and order.index("power") < order.index("ris")
     assert RenderOptions("power") in cands and RenderOptions("tree") in cands
     assert [o.candidates for o in cands[len(REGISTRY):]] == [2, 4]
-    assert var.map.decisions == "held-out" and var.map.trial_share == 0.05
+    assert var.map.decisions == "held-out" and var.map.trial_share == 0.1
+    assert var.map.floor_share == 0.4 and var.map.rounds == 3
 
 
 def write_plan(tmp_path, text, name="plan.toml"):
