@@ -62,7 +62,7 @@ LEARNED_NODES = _c("LEARNED_NODES", 64,
                    "the cut (the nodes are in breadth-first order)")
 LEARNED_CELLS = _c("LEARNED_CELLS", 1 << 14,
                    "Cells of the hashed grid over shading points (a power of two)")
-LEARNED_UNTIL = _c("LEARNED_UNTIL", 32,
+LEARNED_UNTIL = _c("LEARNED_UNTIL", 8,
                    "Samples per pixel the learned estimator learns from: the tables made at "
                    "this index are kept for the rest of the render, and its later samples "
                    "count nothing")

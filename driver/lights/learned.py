@@ -7,8 +7,8 @@ are split into groups by a cut of the light tree (every node at depth `cut_depth
 leaves above it). For every (cell, group) the device counts the next-event samples whose
 light came from that group, and those that brought light (the light sample had a value and
 its shadow ray was free). From these counts the host estimates, for every node of the tree
-down to the cut, the share of samples below it that arrive, v = (hits + 1) / (trials + 1)
-(an untried node keeps 1), and stores it per cell as a byte: the factor k / 255 on that
+down to the cut, the share of samples below it that arrive, v = (hits + 4) / (trials + 4)
+(a prior of four arrivals; an untried node keeps 1), and stores it per cell as a byte: the factor k / 255 on that
 node's importance, k at least LEARNED_FACTOR_MIN.
 
 How it samples. Exactly as `tree`, with each node's importance down to the cut multiplied by
@@ -37,6 +37,10 @@ from manylights.lights.tree import last_light_tree
 
 # Cells along the scene's longest side.
 GRID_RESOLUTION = 128
+# The prior of a node's share of samples that arrive: as if PRIOR_HITS samples had arrived
+# before any was counted, so that a few unlucky samples do not cut a node whose light mostly
+# arrives (a factor of 1 is the tree's own weight).
+PRIOR_HITS = 4.0
 
 
 @dataclass
@@ -158,15 +162,15 @@ def split_at_boundaries(sample0: int, count: int) -> list[tuple[int, int]]:
 
 def make_tables(trials: np.ndarray, hits: np.ndarray, layout: LearnedLayout) -> np.ndarray:
     """(cells, MAX_NODES) uint8 factors from the per-(cell, group) counts: for each node
-    down to the cut, round(255 (hits + 1) / (trials + 1)) over the groups below it, at least
-    FACTOR_MIN; FACTOR_ONE (a factor of 1) for the entries past the layout's nodes."""
+    down to the cut, round(255 (hits + PRIOR_HITS) / (trials + PRIOR_HITS)) over the groups
+    below it, at least FACTOR_MIN; FACTOR_ONE (a factor of 1) past the layout's nodes."""
     trials = np.asarray(trials, np.float64)
     hits = np.asarray(hits, np.float64)
     g = layout.num_groups
     below = layout.node_groups.astype(np.float64)          # (nodes, G)
     t = trials[:, :g] @ below.T                            # (cells, nodes)
     h = hits[:, :g] @ below.T
-    v = (h + 1.0) / (t + 1.0)
+    v = (h + PRIOR_HITS) / (t + PRIOR_HITS)
     out = np.full((trials.shape[0], MAX_NODES), FACTOR_ONE, np.uint8)
     out[:, :layout.num_nodes] = np.clip(np.rint(v * FACTOR_ONE), FACTOR_MIN, FACTOR_ONE)
     return out

@@ -80,11 +80,13 @@ def test_tables_from_counts():
     # Nothing arrives: the floor, never 0. Everything arrives: 1.
     assert np.all(t[1, :lay.num_nodes] == LEARNED_FACTOR_MIN)
     assert np.all(t[2, :lay.num_nodes] == LEARNED_FACTOR_ONE)
-    # (4 + 1) / (9 + 1) at group 0's node and every ancestor (they hold only those counts).
+    # (4 + prior) / (9 + prior) at group 0's node and every ancestor (they hold only those
+    # counts).
     x = lay.group_node[0]
     above = np.flatnonzero(lay.node_groups[:, 0])
     assert x in above and 0 in above
-    assert np.all(t[3, above] == round(0.5 * LEARNED_FACTOR_ONE))
+    v = (4 + learned.PRIOR_HITS) / (9 + learned.PRIOR_HITS)
+    assert np.all(t[3, above] == round(v * LEARNED_FACTOR_ONE))
     others = np.setdiff1d(np.arange(lay.num_nodes), above)
     assert np.all(t[3, others] == LEARNED_FACTOR_ONE)
 
@@ -93,8 +95,9 @@ def test_schedule_cuts_passes_at_powers_of_two_until_learning_stops():
     assert learned.learning_boundaries(1) == []
     assert learned.learning_boundaries(9) == [1, 2, 4, 8]
     assert learned.learning_boundaries(10**6)[-1] == LEARNED_UNTIL
+    assert LEARNED_UNTIL == 8   # the cases below are written for it
     assert learned.split_at_boundaries(0, 10) == [(0, 1), (1, 1), (2, 2), (4, 4), (8, 2)]
-    assert learned.split_at_boundaries(6, 20) == [(6, 2), (8, 8), (16, 10)]
+    assert learned.split_at_boundaries(6, 20) == [(6, 2), (8, 18)]
     assert learned.split_at_boundaries(LEARNED_UNTIL, 1000) == [(LEARNED_UNTIL, 1000)]
     for s0 in range(70):
         for k in range(1, 70):
