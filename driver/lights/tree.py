@@ -1,6 +1,6 @@
 """The light tree: a BVH over the lights for the `tree` light sampler (Conty Estevez & Kulla
 2018, "Importance Sampling of Many Lights with Adaptive Tree Splitting"; the facts and
-formulas of pbrt-v4's BVHLightSampler and LightBounds). cl/lights/tree.cl walks it.
+formulas of pbrt-v4's BVHLightSampler and LightBounds). cl/lights/tree_descent.cl walks it.
 
 Layout (records.LIGHT_TREE_NODE, the device's LightTreeNode, 48 bytes a node):
 
@@ -66,14 +66,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from manylights.renderer.records import LIGHT_TREE_NODE_DTYPE, light_power
-from manylights.constants import (TREE_COS_THETA_E, TREE_IMPORTANCE_MAX, TREE_MAX_DEPTH,
-                                  TREE_SIN_SLACK)
+from manylights.constants import TREE_MAX_DEPTH
 from manylights.scene.model import LIGHT_PARALLELOGRAM, LIGHT_POINT, Lights
+from manylights.lights.cones import (THETA_E, _cross, _m_omega_estimate, _norm,  # noqa: F401
+                                     cone_union, m_omega)
+from manylights.lights.tree_reference import node_importance  # noqa: F401  (tests use it from here)
 
 DEPTH_LIMIT = TREE_MAX_DEPTH - 1        # trails are 64-bit; bit 63 marks "not in the tree"
 NOT_IN_TREE = np.uint64(0xFFFF_FFFF_FFFF_FFFF)
 BUCKETS = 12
-THETA_E = 0.5 * math.pi                 # every light here emits over pi/2 beyond its cone
 _SEG_CHUNK = 1 << 13                    # nodes binned together at most
 _LIGHT_CHUNK = 1 << 17                  # lights binned together (soft limit; ~400 B each)
 _NODE_CHUNK = 1 << 16                   # nodes (or lights) converted together
@@ -102,84 +103,6 @@ class LightTree:
     def nbytes(self) -> int:
         """Device memory of the two buffers."""
         return int(self.nodes.nbytes + self.trails.nbytes)
-
-
-# ---------------------------------------------------------------------------------------------
-# Cones (component-first arrays: directions (3, ...), half-angles (...); a negative half-angle
-# is the empty cone).
-
-def _norm(v):
-    return np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-
-
-def _cross(a, b):
-    return np.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
-                     a[0] * b[1] - a[1] * b[0]])
-
-
-def cone_union(wa, ta, wb, tb):
-    """pbrt-v4's DirectionCone Union of cones (wa, ta) and (wb, tb), vectorised: the smaller
-    cone if one contains the other, else the cone of half-angle (ta + d + tb) / 2 (d the
-    angle between the axes) whose axis is wa turned towards wb by that minus ta; the whole
-    sphere (axis +z, pi) when that reaches pi or the axes are (anti)parallel. Half-angles are
-    radians in [0, pi]; negative means empty. Returns (w (3, ...), theta (...))."""
-    wa, wb = np.asarray(wa, np.float64), np.asarray(wb, np.float64)
-    ta, tb = np.asarray(ta, np.float64), np.asarray(tb, np.float64)
-    c = np.clip(wa[0] * wb[0] + wa[1] * wb[1] + wa[2] * wb[2], -1.0, 1.0)
-    sd = _norm(_cross(wa, wb))
-    d = np.arctan2(sd, c)
-    to = 0.5 * (ta + d + tb)
-    tr = to - ta
-    with np.errstate(divide="ignore", invalid="ignore"):
-        f = np.sin(tr) / sd                       # w = wa cos tr + (wb - wa cos d) sin tr / sin d
-        g = np.cos(tr) - c * f
-        w = wa * g + wb * f
-        w = w / _norm(w)
-    full = (to >= math.pi) | (sd == 0.0)
-    z = np.zeros_like(w)
-    z[2] = 1.0
-    w = np.where(full, z, w)
-    t = np.where(full, math.pi, to)
-    b_in_a = np.minimum(d + tb, math.pi) <= ta
-    a_in_b = np.minimum(d + ta, math.pi) <= tb
-    w = np.where(a_in_b, wb, w)
-    t = np.where(a_in_b, tb, t)
-    w = np.where(b_in_a, wa, w)
-    t = np.where(b_in_a, ta, t)
-    b_empty, a_empty = tb < 0, ta < 0
-    w = np.where(b_empty, wa, w)
-    t = np.where(b_empty, ta, t)
-    w = np.where(a_empty, wb, w)
-    t = np.where(a_empty, tb, t)
-    return w, t
-
-
-def m_omega(theta_o, theta_e=THETA_E):
-    """pbrt's orientation measure of a normal cone (theta_o) with emission spread theta_e."""
-    theta_o = np.asarray(theta_o, np.float64)
-    theta_w = np.minimum(theta_o + theta_e, math.pi)
-    co, so = np.cos(theta_o), np.sin(theta_o)
-    return (2.0 * math.pi * (1.0 - co)
-            + 0.5 * math.pi * (2.0 * theta_w * so - np.cos(theta_o - 2.0 * theta_w)
-                               - 2.0 * theta_o * so + co))
-
-
-def _m_omega_estimate(r, theta_max=None):
-    """m_omega (theta_e = pi/2) of the estimated normal cone of a set of lights (float64):
-    half-angle theta = max(arccos r, theta_max), r the length of their mean normal. With
-    theta_e = pi/2 pbrt's formula is 2 pi - pi cos + pi^2/2 sin for theta <= pi/2 and
-    2 pi (1 - cos) + pi (pi - theta) sin beyond."""
-    pi = math.pi
-    s = np.sqrt(np.maximum(1.0 - r * r, 0.0))
-    m = 2.0 * pi - pi * r + 0.5 * pi * pi * s
-    if theta_max is not None:
-        wider = np.cos(theta_max) < r
-        if wider.any():
-            t = theta_max[wider].astype(np.float64)
-            ct, st = np.cos(t), np.sin(t)
-            m[wider] = np.where(t <= 0.5 * pi, 2.0 * pi - pi * ct + 0.5 * pi * pi * st,
-                                2.0 * pi * (1.0 - ct) + pi * (pi - t) * st)
-    return m
 
 
 # ---------------------------------------------------------------------------------------------
@@ -603,45 +526,3 @@ def _best_splits(dat, count, B):
         side |= (ax_l == k) & (bkt[k] > thr_l)
     return side, ok, np.argmax(ext_c, axis=0)
 
-
-# ---------------------------------------------------------------------------------------------
-# Reference of the device's node importance (cl/lights/tree.cl), for tests
-
-# TREE_SIN_SLACK, TREE_COS_THETA_E (cos(THETA_E)) and TREE_IMPORTANCE_MAX: manylights.constants.
-
-
-def node_importance(nodes: np.ndarray, p, n) -> np.ndarray:
-    """float64 reference of tree_importance4 in cl/lights/tree.cl: the importance of each
-    node (LIGHT_TREE_NODE_DTYPE, (K,)) at each shading point p (P, 3) with normal n (P, 3), as
-    (P, K); the same formulas, slack and clamps, without float32 rounding."""
-    p = np.asarray(p, np.float64).reshape(-1, 1, 3)
-    n = np.asarray(n, np.float64).reshape(-1, 1, 3)
-    v = p - nodes["centre"].astype(np.float64)                    # (P, K, 3)
-    r = nodes["radius"].astype(np.float64)
-    d2 = np.einsum("...i,...i->...", v, v)
-    d2c = np.maximum(np.maximum(d2, r), _F32_MIN)
-    d = np.sqrt(d2)
-    outside = r < d
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv_d = np.where(d > 0, 1.0 / d, 0.0)
-        sin_b = np.where(outside, np.minimum(r * inv_d + TREE_SIN_SLACK, 1.0), 0.0)
-    cos_b = np.where(outside, np.sqrt(np.maximum((1 - sin_b) * (1 + sin_b), 0.0)), -1.0)
-
-    def sub(sa, ca, sb, cb):
-        c = np.where(ca > cb, 1.0, ca * cb + sa * sb)
-        s = np.where(ca > cb, 0.0, sa * cb - ca * sb)
-        return c, s
-
-    w = nodes["w"].astype(np.float64)
-    cos_o = nodes["cos_theta_o"].astype(np.float64)
-    sin_o = nodes["sin_theta_o"].astype(np.float64)
-    cos_w = np.einsum("...i,...i->...", w, v) * inv_d
-    sin_w = np.linalg.norm(np.cross(w, v), axis=-1) * inv_d
-    cos_x, sin_x = sub(sin_w, cos_w, sin_o, cos_o)
-    cos_p, _ = sub(sin_x, cos_x, sin_b, cos_b)
-    cos_i = -np.einsum("...i,...i->...", n, v) * inv_d
-    sin_i = np.linalg.norm(np.cross(n, v), axis=-1) * inv_d
-    cos_ip, _ = sub(sin_i, cos_i, sin_b, cos_b)
-    imp = nodes["phi"].astype(np.float64) * cos_p / d2c * cos_ip
-    imp = np.clip(imp, _F32_MIN, TREE_IMPORTANCE_MAX)
-    return np.where((cos_p > TREE_COS_THETA_E) & (cos_ip > 0), imp, 0.0)
