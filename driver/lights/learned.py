@@ -276,6 +276,34 @@ class Learner:
         self.updates.append(Update(at, int(np.count_nonzero(trials.any(axis=1))),
                                    time.perf_counter() - t0))
 
+    def state(self) -> dict[str, np.ndarray]:
+        """The tables in use, the counts so far and the index the tables were made at: what
+        a resumed render needs to go on learning as the uninterrupted one did."""
+        import pyopencl as cl
+        table = np.empty((CELLS, MAX_NODES), np.uint8)
+        cl.enqueue_copy(self.queue, table, self.buffers["learned_table"])
+        trials, hits = self.counts()
+        return {"table": table, "trials": trials, "hits": hits,
+                "made_at": np.int64(self.made_at)}
+
+    def restore(self, state: dict) -> None:
+        """Go on from a state() of the same render."""
+        import pyopencl as cl
+        shapes = {"table": (CELLS, MAX_NODES), "trials": (CELLS, MAX_GROUPS),
+                  "hits": (CELLS, MAX_GROUPS)}
+        for k, shape in shapes.items():
+            a = np.asarray(state[k])
+            if a.shape != shape:
+                raise ValueError(f"learned state {k}: shape {a.shape}, expected {shape}")
+        cl.enqueue_copy(self.queue, self.buffers["learned_table"],
+                        np.ascontiguousarray(state["table"], np.uint8))
+        cl.enqueue_copy(self.queue, self.buffers["learned_trials"],
+                        np.ascontiguousarray(state["trials"], np.uint32))
+        cl.enqueue_copy(self.queue, self.buffers["learned_hits"],
+                        np.ascontiguousarray(state["hits"], np.uint32))
+        self.queue.finish()
+        self.made_at = int(state["made_at"])
+
     def record(self) -> dict:
         """For the run record: the updates, the memory and the host time they took."""
         return {"learned_updates": [u.at for u in self.updates],

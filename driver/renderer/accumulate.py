@@ -17,6 +17,9 @@ class Accumulator:
         self.sum_sq = np.zeros((num_pixels, channels), np.float64)
         self.count = np.zeros(num_pixels, np.int64)
         self.nonfinite = 0
+        # A learning estimator's state after these samples (lights.learned.Learner.state):
+        # what resuming needs besides the sums to go on as the uninterrupted render does.
+        self.learned: dict | None = None
 
     @property
     def num_pixels(self) -> int:

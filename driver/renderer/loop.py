@@ -58,8 +58,10 @@ def render(scene: Scene, options: RenderOptions | str = "uniform", spp: int | No
     spp = check_spp(scene.sensor.spp if spp is None else spp)
     r = renderer or Renderer(scene, options, device)
     if r.estimator.learns and start_sample > 0:
-        raise ManylightsError(f"{r.estimator.name} cannot resume a render: its tables come from "
-                              "every earlier sample, which the partial render does not keep")
+        if accumulator is None or accumulator.learned is None:
+            raise ManylightsError(f"{r.estimator.name} cannot resume without its learned state "
+                                  "(the partial render's resume file keeps it)")
+        r.resume_learning(accumulator.learned)
     k = pass_size or default_pass_size(scene, r.options)
     acc = start_accumulator(r.num_pixels, spp, accumulator, start_sample)
     if device_sums is None:
@@ -78,6 +80,7 @@ def render(scene: Scene, options: RenderOptions | str = "uniform", spp: int | No
                           device_version=r.device_info.version)
     if r.last_learner is not None:
         result.metadata.update(r.last_learner.record())
+        acc.learned = r.last_learner.state()
     return result
 
 

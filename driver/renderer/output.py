@@ -173,10 +173,11 @@ def write_accumulators(path, acc, record: dict) -> None:
     options, scene hash, size) to `path` atomically."""
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:
+            learned = {f"learned_{k}": v for k, v in (acc.learned or {}).items()}
             np.savez(f, sum=acc.sum, sum_sq=acc.sum_sq, count=acc.count,
                      nonfinite=np.int64(acc.nonfinite),
                      record=np.array(json.dumps(dict(record, version=RESUME_VERSION),
-                                                sort_keys=True)))
+                                                sort_keys=True)), **learned)
 
 
 def read_accumulators(path):
@@ -187,6 +188,7 @@ def read_accumulators(path):
             s, s2, count = z["sum"], z["sum_sq"], z["count"]
             nonfinite = int(z["nonfinite"])
             record = json.loads(str(z["record"]))
+            learned = {k[len("learned_"):]: z[k] for k in z.files if k.startswith("learned_")}
     except (OSError, KeyError, ValueError) as e:
         raise ManylightsError(f"{path}: cannot read the resume accumulators ({e})") from None
     if (s.dtype != np.float64 or s2.dtype != np.float64 or s.ndim != 2 or s.shape != s2.shape
@@ -197,4 +199,5 @@ def read_accumulators(path):
     acc.sum_sq[...] = s2
     acc.count[...] = count
     acc.nonfinite = nonfinite
+    acc.learned = learned or None
     return acc, record

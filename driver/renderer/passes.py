@@ -345,6 +345,20 @@ class Renderer:
         sums.acc.nonfinite += int(nonfinite.sum(dtype=np.int64))
         return res
 
+    def resume_learning(self, state: dict, pixels: np.ndarray | None = None) -> None:
+        """The learned state (Learner.state) of a partial render, for its next passes."""
+        from manylights.lights.learned import Learner, layout_of
+        if self._learned_layout is None:
+            self._learned_layout = layout_of(self.scene)
+        learner = Learner(self.ctx, self.queue, self._learned_layout)
+        learner.restore(state)
+        self._learners[self._learner_key(pixels)] = learner
+
+    @staticmethod
+    def _learner_key(pixels) -> bytes:
+        return b"all" if pixels is None else hashlib.blake2b(
+            np.ascontiguousarray(pixels, np.uint32).tobytes(), digest_size=16).digest()
+
     def _learning_pieces(self, sample0, count, pixels, ranges):
         """(first sample, count, buffers) of the launches of a pass: one, with no buffers to
         add, for an estimator that does not learn. A learning one's pass is cut where its
@@ -357,8 +371,7 @@ class Renderer:
         from manylights.lights.learned import Learner, layout_of, split_at_boundaries
         if self._learned_layout is None:
             self._learned_layout = layout_of(self.scene)
-        key = b"all" if pixels is None else hashlib.blake2b(
-            np.ascontiguousarray(pixels, np.uint32).tobytes(), digest_size=16).digest()
+        key = self._learner_key(pixels)
         learner = self._learners.get(key)
         if learner is None or (sample0 == 0 and ranges is None):
             learner = self._learners[key] = Learner(self.ctx, self.queue, self._learned_layout)

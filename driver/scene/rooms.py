@@ -131,7 +131,7 @@ def wall_boxes(spec: RoomsSpec) -> list[tuple[np.ndarray, np.ndarray, str]]:
     """(lo, hi, material) of every box of the walls: pillars where walls meet, closed outer
     segments, and for each inner segment the two wall pieces, the two jambs and the head
     ("jamb") and the lintel."""
-    s, t, hgt, p = spec.room_size, spec.wall, spec.room_height, spec.pitch
+    t, hgt, p = spec.wall, spec.room_height, spec.pitch
     w0 = -spec.extent / 2   # the first wall line
     half_door = spec.door_width / 2
     out = []

@@ -185,12 +185,33 @@ def test_learned_agrees_with_all(rooms):
         assert abs(m["learned"] - m["all"]) / s < 3.29, (c, m, s)
 
 
-def test_cluster_and_resume_are_refused(rooms):
+def test_cluster_is_refused(rooms):
     from manylights.errors import ManylightsError
-    from manylights.renderer.accumulate import Accumulator
     from manylights.renderer.distributed import render_distributed
     with pytest.raises(ManylightsError, match="cluster"):
         render_distributed(rooms, "learned", cluster="local:1", spp=2)
-    acc = Accumulator(rooms.sensor.width * rooms.sensor.height)
-    with pytest.raises(ManylightsError, match="resume"):
-        render(rooms, "learned", spp=4, accumulator=acc, start_sample=2)
+
+
+def test_resumed_render_is_the_uninterrupted_one(rooms, tmp_path):
+    """Stopped after a few passes inside the learning window, its state written with the
+    accumulators and read back, then resumed: bit for bit the render that never stopped."""
+    from manylights.errors import ManylightsError
+    from manylights.renderer.accumulate import Accumulator
+    from manylights.renderer.output import read_accumulators, write_accumulators
+    ds = DeviceScene(rooms)
+    r = ds.renderer(RenderOptions("learned"))
+    whole = render(rooms, r.options, spp=24, seed=5, renderer=r, pass_size=3)
+    calls = []
+    part = render(rooms, r.options, spp=24, seed=5, renderer=r, pass_size=3,
+                  should_stop=lambda: calls.append(1) or len(calls) >= 2)
+    assert part.partial and 0 < part.metadata["spp"] < learned.LEARNED_UNTIL
+    path = tmp_path / "part.resume.npz"
+    write_accumulators(path, part.accumulator, {"next_sample": part.metadata["spp"]})
+    acc, record = read_accumulators(path)
+    assert acc.learned is not None
+    done = render(rooms, r.options, spp=24, seed=5, renderer=r, pass_size=5,
+                  accumulator=acc, start_sample=record["next_sample"])
+    assert np.array_equal(done.mean, whole.mean) and np.array_equal(done.variance, whole.variance)
+    # Without the learned state a resume is refused, not silently different.
+    with pytest.raises(ManylightsError, match="learned state"):
+        render(rooms, r.options, spp=24, accumulator=Accumulator(acc.num_pixels), start_sample=6)
