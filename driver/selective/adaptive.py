@@ -108,6 +108,7 @@ def render_adaptive(scene: Scene, target: float, options: RenderOptions | str | 
     partial = stopped_by_budget = False
     done = 0
     seconds_per_sample = 0.0
+    err = None                   # each pixel's relative error, after the first level
     for li, n in enumerate(levels):
         if li and time_budget is not None:
             # The pixels of highest error that the time left can take to n samples.

@@ -39,7 +39,6 @@ from manylights.renderer.progress import Progress
 from manylights.selective.allocation import allocate_levels
 from manylights.selective.clock import Clock, Phase
 from manylights.selective.jobs import Job, job_pass_size, render_jobs
-from manylights.selective.maps import held_out_mean, relative_variance
 from manylights.selective.pilot import Pilot, held_out_pilot, held_out_relvar
 from manylights.selective.plan import Plan
 

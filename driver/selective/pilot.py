@@ -277,7 +277,6 @@ def variance_pilot(scene: Scene, plan: Plan, base: RenderOptions, renderers: Ren
     w, h = scene.sensor.width, scene.sensor.height
     num_pixels = w * h
     default = plan.default_options(base)
-    pairs = vm.candidates(default)
     explicit = default.with_(estimator=vm.estimator) if vm.estimator is not None else None
     bar = Progress(vm.pilot_spp * num_pixels * 2, unit="pilot samples", enabled=progress)
 

@@ -15,7 +15,7 @@ from manylights.renderer.loop import render
 from manylights.renderer.options import RenderOptions
 from manylights.renderer.passes import DeviceScene, Renderer
 from manylights.scene.mitsuba_xml import load_scene
-from manylights.selective.maps import held_out_mean, relative_variance
+from manylights.selective.maps import held_out_mean
 from manylights.selective.pilot import TRIAL_SEED_OFFSET, held_out_pilot
 from manylights.selective.plan import Plan, Region, VarianceMap
 from manylights.selective.render import render_selective
