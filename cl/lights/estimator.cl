@@ -15,6 +15,10 @@ float nee_light_pmf(const Scene *s, const ShadingPoint *sp, int light);
 LightChoice light_sampler_sample(const Scene *s, const ShadingPoint *sp, float2 u);
 float light_sampler_pmf(const Scene *s, const ShadingPoint *sp, int light);
 #endif
+#ifdef LIGHT_SAMPLER_OUTCOMES
+/* A sampler that learns is told each next-event sample's value v (0: blocked or dark). */
+void light_sampler_outcome(const Scene *s, const ShadingPoint *sp, int light, float3 v);
+#endif
 
 #ifndef SHADOW_RAYS
 #define SHADOW_RAYS 1

@@ -3,7 +3,8 @@
  * next-event samples below that node that brought light (manylights/lights/learned.py says
  * how the factors are made and why the estimator stays unbiased). Sample and pmf walk the
  * same weights. While the render learns (learned_trials is NULL once it has stopped), every
- * sample's outcome is counted for its cell and its light's group. Needs lights/tree_descent.cl before it. */
+ * sample's outcome is counted for its cell and its light's group. Needs lights/tree_descent.cl
+ * before it; lights/select_one.cl sends the shadow ray. */
 
 /* The cell of (p, n): grid coordinates and the normal's dominant signed axis, hashed. */
 inline uint learned_cell(const Scene *s, float3 p, float3 n)
@@ -35,59 +36,25 @@ inline int learned_num_factored(const Scene *s)
 
 LightChoice light_sampler_sample(const Scene *s, const ShadingPoint *sp, float2 u)
 {
-    LightChoice c;
-    c.light = NO_LIGHT;
-    c.pmf = 0.0f;
-    if (!tree_root_usable(s, sp))
-        return c;
-    global const LightTreeNode *tree = s->tree;
-    FixedUniform f = fixed_uniform(u);
-    float pmf = 1.0f;
-    int node = tree_descend(tree, sp, 0, 0, TREE_MAX_DEPTH, &f, &pmf,
-                            learned_factors(s, learned_cell(s, sp->p, sp->n)),
-                            learned_num_factored(s));
-    if (!tree[node].is_leaf)
-        return c;
-    c.light = tree[node].child;
-    c.pmf = pmf;
-    return c;
+    return tree_sample(s, sp, u, learned_factors(s, learned_cell(s, sp->p, sp->n)),
+                       learned_num_factored(s));
 }
 
 float light_sampler_pmf(const Scene *s, const ShadingPoint *sp, int light)
 {
-    if (light < 0 || light >= s->num_lights)
-        return 0.0f;
-    ulong trail = s->tree_trails[light];
-    if (trail >> 63)
-        return 0.0f;
-    if (!tree_root_usable(s, sp))
-        return 0.0f;
-    float pmf = 1.0f;
-    int node = tree_retrace(s->tree, sp, 0, 0, TREE_MAX_DEPTH, trail, &pmf,
-                            learned_factors(s, learned_cell(s, sp->p, sp->n)),
-                            learned_num_factored(s));
-    return (s->tree[node].is_leaf && s->tree[node].child == light) ? pmf : 0.0f;
+    return tree_pmf(s, sp, light, learned_factors(s, learned_cell(s, sp->p, sp->n)),
+                    learned_num_factored(s));
 }
 
-float nee_light_pmf(const Scene *s, const ShadingPoint *sp, int light)
+/* One next-event sample's outcome (select_one.cl), counted for its cell and its light's
+ * group while the render learns. */
+void light_sampler_outcome(const Scene *s, const ShadingPoint *sp, int light, float3 v)
 {
-    return light_sampler_pmf(s, sp, light);
-}
-
-float3 estimate_direct(const Scene *s, const ShadingPoint *sp, Rng *rng, Counters *counters)
-{
-    float2 u_choice = rng_next2(rng);
-    float2 u_light = rng_next2(rng);
-    LightChoice c = light_sampler_sample(s, sp, u_choice);
-    if (c.light == NO_LIGHT || !(c.pmf > 0.0f))
-        return (float3)(0.0f);
-    float3 v = direct_from_light(s, sp, c.light, c.pmf, u_light, counters);
-    int group = s->learned_light_group[c.light];
-    if (s->learned_trials && group >= 0) {
-        size_t k = (size_t)learned_cell(s, sp->p, sp->n) * LEARNED_GROUPS + (size_t)group;
-        atomic_inc(s->learned_trials + k);
-        if (v.x > 0.0f || v.y > 0.0f || v.z > 0.0f)
-            atomic_inc(s->learned_hits + k);
-    }
-    return v;
+    int group = s->learned_light_group[light];
+    if (!s->learned_trials || group < 0)
+        return;
+    size_t k = (size_t)learned_cell(s, sp->p, sp->n) * LEARNED_GROUPS + (size_t)group;
+    atomic_inc(s->learned_trials + k);
+    if (v.x > 0.0f || v.y > 0.0f || v.z > 0.0f)
+        atomic_inc(s->learned_hits + k);
 }

@@ -1,6 +1,7 @@
 /* The one-shadow-ray estimator shared by every light sampler: choose a light with the
  * sampler's pmf, send it the shadow ray, divide by the pmf. The random numbers are drawn
- * before any branch so a sample's later dimensions do not depend on the choice. */
+ * before any branch so a sample's later dimensions do not depend on the choice. A sampler
+ * that learns from the outcomes (LIGHT_SAMPLER_OUTCOMES) is told each one. */
 
 float nee_light_pmf(const Scene *s, const ShadingPoint *sp, int light)
 {
@@ -14,5 +15,9 @@ float3 estimate_direct(const Scene *s, const ShadingPoint *sp, Rng *rng, Counter
     LightChoice c = light_sampler_sample(s, sp, u_choice);
     if (c.light == NO_LIGHT || !(c.pmf > 0.0f))
         return (float3)(0.0f);
-    return direct_from_light(s, sp, c.light, c.pmf, u_light, counters);
+    float3 v = direct_from_light(s, sp, c.light, c.pmf, u_light, counters);
+#ifdef LIGHT_SAMPLER_OUTCOMES
+    light_sampler_outcome(s, sp, c.light, v);
+#endif
+    return v;
 }

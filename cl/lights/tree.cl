@@ -6,32 +6,10 @@
 
 LightChoice light_sampler_sample(const Scene *s, const ShadingPoint *sp, float2 u)
 {
-    LightChoice c;
-    c.light = NO_LIGHT;
-    c.pmf = 0.0f;
-    if (!tree_root_usable(s, sp))
-        return c;
-    global const LightTreeNode *tree = s->tree;
-    FixedUniform f = fixed_uniform(u);
-    float pmf = 1.0f;
-    int node = tree_descend(tree, sp, 0, 0, TREE_MAX_DEPTH, &f, &pmf, 0, 0);
-    if (!tree[node].is_leaf)                  /* cannot happen: the depth is at most 63 */
-        return c;
-    c.light = tree[node].child;
-    c.pmf = pmf;
-    return c;
+    return tree_sample(s, sp, u, 0, 0);
 }
 
 float light_sampler_pmf(const Scene *s, const ShadingPoint *sp, int light)
 {
-    if (light < 0 || light >= s->num_lights)
-        return 0.0f;
-    ulong trail = s->tree_trails[light];
-    if (trail >> 63)                          /* not in the tree: zero power */
-        return 0.0f;
-    if (!tree_root_usable(s, sp))
-        return 0.0f;
-    float pmf = 1.0f;
-    int node = tree_retrace(s->tree, sp, 0, 0, TREE_MAX_DEPTH, trail, &pmf, 0, 0);
-    return (s->tree[node].is_leaf && s->tree[node].child == light) ? pmf : 0.0f;
+    return tree_pmf(s, sp, light, 0, 0);
 }

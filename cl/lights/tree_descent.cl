@@ -290,3 +290,40 @@ inline int tree_retrace(global const LightTreeNode *tree, const ShadingPoint *sp
     }
     return node;
 }
+
+/* The tree's sample and pmf, with the importances of nodes 0 .. num_factored - 1 multiplied
+ * by `factors` (NULL: the tree's own weights). */
+inline LightChoice tree_sample(const Scene *s, const ShadingPoint *sp, float2 u,
+                               global const uchar *factors, int num_factored)
+{
+    LightChoice c;
+    c.light = NO_LIGHT;
+    c.pmf = 0.0f;
+    if (!tree_root_usable(s, sp))
+        return c;
+    global const LightTreeNode *tree = s->tree;
+    FixedUniform f = fixed_uniform(u);
+    float pmf = 1.0f;
+    int node = tree_descend(tree, sp, 0, 0, TREE_MAX_DEPTH, &f, &pmf, factors, num_factored);
+    if (!tree[node].is_leaf)                  /* cannot happen: the depth is at most 63 */
+        return c;
+    c.light = tree[node].child;
+    c.pmf = pmf;
+    return c;
+}
+
+inline float tree_pmf(const Scene *s, const ShadingPoint *sp, int light,
+                      global const uchar *factors, int num_factored)
+{
+    if (light < 0 || light >= s->num_lights)
+        return 0.0f;
+    ulong trail = s->tree_trails[light];
+    if (trail >> 63)                          /* not in the tree: zero power */
+        return 0.0f;
+    if (!tree_root_usable(s, sp))
+        return 0.0f;
+    float pmf = 1.0f;
+    int node = tree_retrace(s->tree, sp, 0, 0, TREE_MAX_DEPTH, trail, &pmf, factors,
+                            num_factored);
+    return (s->tree[node].is_leaf && s->tree[node].child == light) ? pmf : 0.0f;
+}

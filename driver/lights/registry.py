@@ -57,14 +57,6 @@ class Estimator:
     # It learns during the render (manylights.lights.learned.Learner): each render of it
     # keeps its own state, updated between launches at fixed sample indices.
     learns: bool = False
-    # Its file defines light_sampler_sample and light_sampler_pmf besides estimate_direct,
-    # as a light sampler's does (tests drive them).
-    light_sampler: bool = False
-
-    @property
-    def samples_one_light(self) -> bool:
-        """It has the light sampler's two operations, sample and pmf."""
-        return self.selects_one or self.light_sampler
     program: Callable[[object], ProgramParts] | None = field(default=None, compare=False)
 
     def program_parts(self, options) -> ProgramParts:
@@ -123,11 +115,11 @@ register(Estimator("ris", "lights/ris.cl", False,
                    relative_cost=lambda n, o: o.shadow_rays + o.candidates // 4))
 
 
-register(Estimator("learned", "lights/learned.cl", False,
+register(Estimator("learned", "lights/learned.cl", True,
                    "the tree's choice steered per cell of shading points by the light that "
                    "arrived there, shadow rays included (a defensive share stays the tree's)",
                    ("tree", "learned"), cost="O(log N)", includes=("lights/tree_descent.cl",),
-                   learns=True, light_sampler=True))
+                   defines=("LIGHT_SAMPLER_OUTCOMES",), learns=True))
 
 
 def get(name: str) -> Estimator:

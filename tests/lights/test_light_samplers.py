@@ -13,7 +13,7 @@ from manylights.scene.model import (LIGHT_PARALLELOGRAM, LIGHT_POINT, LIGHT_TRIA
 
 from samplers import SamplerHarness
 
-SAMPLERS = sorted(n for n, e in estimators.REGISTRY.items() if e.samples_one_light)
+SAMPLERS = sorted(n for n, e in estimators.REGISTRY.items() if e.selects_one)
 # Samplers whose pmf depends on the point: they must not return a light that cannot contribute.
 POINT_EXACT = {"contribution", "contribution-cdf"}
 SAMPLES = 1 << 17
