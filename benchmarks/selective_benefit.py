@@ -61,7 +61,8 @@ from manylights.scene.model import LIGHT_PARALLELOGRAM, Lights, Scene
 from manylights.selective.allocation import allocation_gain, neyman_bound, option_label
 from manylights.selective.jobs import warm_up
 from manylights.selective.maps import relative_variance
-from manylights.selective.plan import Plan, load_plan
+from manylights.selective.plan import Plan
+from manylights.selective.plan_file import load_plan
 from manylights.selective.render import render_adaptive, render_selective
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -92,7 +92,7 @@ def cmd_render(args) -> int:
         args.seed = 0
     plan = None
     if args.regions:
-        from manylights.selective.plan import load_plan
+        from manylights.selective.plan_file import load_plan
         plan = load_plan(args.regions)   # checked before the first pass
     stop = StopFlag()
     stop.install()

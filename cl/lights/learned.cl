@@ -36,13 +36,13 @@ inline int learned_num_factored(const Scene *s)
 
 LightChoice light_sampler_sample(const Scene *s, const ShadingPoint *sp, float2 u)
 {
-    return tree_sample(s, sp, u, learned_factors(s, learned_cell(s, sp->p, sp->n)),
+    return tree_sampler_sample(s, sp, u, learned_factors(s, learned_cell(s, sp->p, sp->n)),
                        learned_num_factored(s));
 }
 
 float light_sampler_pmf(const Scene *s, const ShadingPoint *sp, int light)
 {
-    return tree_pmf(s, sp, light, learned_factors(s, learned_cell(s, sp->p, sp->n)),
+    return tree_sampler_pmf(s, sp, light, learned_factors(s, learned_cell(s, sp->p, sp->n)),
                     learned_num_factored(s));
 }
 

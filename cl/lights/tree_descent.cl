@@ -291,9 +291,9 @@ inline int tree_retrace(global const LightTreeNode *tree, const ShadingPoint *sp
     return node;
 }
 
-/* The tree's sample and pmf, with the importances of nodes 0 .. num_factored - 1 multiplied
+/* The tree's sample and pmf (tree_sampler_sample, tree_sampler_pmf), with the importances of nodes 0 .. num_factored - 1 multiplied
  * by `factors` (NULL: the tree's own weights). */
-inline LightChoice tree_sample(const Scene *s, const ShadingPoint *sp, float2 u,
+inline LightChoice tree_sampler_sample(const Scene *s, const ShadingPoint *sp, float2 u,
                                global const uchar *factors, int num_factored)
 {
     LightChoice c;
@@ -312,7 +312,7 @@ inline LightChoice tree_sample(const Scene *s, const ShadingPoint *sp, float2 u,
     return c;
 }
 
-inline float tree_pmf(const Scene *s, const ShadingPoint *sp, int light,
+inline float tree_sampler_pmf(const Scene *s, const ShadingPoint *sp, int light,
                       global const uchar *factors, int num_factored)
 {
     if (light < 0 || light >= s->num_lights)

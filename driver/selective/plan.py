@@ -408,8 +408,3 @@ def _list(ids) -> str:
 def _check_id(rid, plan: Plan, key: str) -> None:
     if not _is_int(rid) or not 0 <= rid <= MAX_REGION_ID:
         raise plan.error(key, f"a region id is an integer in 0..{MAX_REGION_ID}")
-
-
-# The plan file's parser lives apart; load_plan is importable from here, where callers
-# have found it.
-from manylights.selective.plan_file import load_plan  # noqa: E402,F401

@@ -34,7 +34,8 @@ from manylights.selective.jobs import (Job, Renderers, as_options, device_scene_
                                        job_pass_size, render_jobs)
 from manylights.selective.maps import region_pixels
 from manylights.selective.pilot import Pilot, trial_ratio, variance_pilot
-from manylights.selective.plan import AUTO, Plan, VarianceMap, load_plan
+from manylights.selective.plan import AUTO, Plan, VarianceMap
+from manylights.selective.plan_file import load_plan
 from manylights.selective.records import (SelectiveResult, allocation_record, jobs_record,
                                           map_source, metadata, region_attributes)
 from manylights.selective.rounds import refine

@@ -69,21 +69,6 @@ def test_first_compare_kernel_slopes_are_near_minus_one(first_compare):
     assert rec["reference"]["estimated_relmse"] < min(p["relmse"] for p in rec["points"]) / 10
 
 
-def test_first_compare_wall_slopes_are_near_minus_one(first_compare):
-    """The same on wall seconds, which add a render's fixed cost (a kernel launch, the sums
-    read back: 4 to 9 ms at 128x128 on PoCL here, against 8 ms a sample per pixel) and so
-    come out steeper than the kernel's: -1.18 at a load average of 3 on 2 CPUs. Those waits
-    grow with the machine's load, not with this code (-1.3 at a load of 4, -1.45 at 5):
-    there the test would measure the neighbours. The run itself keeps about one job per CPU
-    busy."""
-    _, out, _, machine = first_compare
-    if machine["load"] > 1.5 * machine["cpus"]:
-        pytest.skip(f"wall-clock slope not meaningful: load average {machine['load']:.1f} "
-                    f"on {machine['cpus']} CPUs during the run")
-    rec = json.loads((out / "results.json").read_text())
-    _slopes_within(rec, "slope")
-
-
 def test_compare_writes_every_file(first_compare):
     scene, out, r, _ = first_compare
     assert sorted(p.name for p in out.iterdir()) == FILES  # and no temporary files

@@ -10,7 +10,8 @@ from manylights.renderer.options import RenderOptions
 from manylights.selective.maps import (Disc, MaskMap, Rect, ShapesMap, check_map, foveated_map,
                                        overlay_borders, read_mask, rect_map, region_borders,
                                        relative_variance, variance_map)
-from manylights.selective.plan import Plan, Region, VarianceMap, load_plan
+from manylights.selective.plan import Plan, Region, VarianceMap
+from manylights.selective.plan_file import load_plan
 
 ROOT = Path(__file__).resolve().parents[2]
 PLANS = ROOT / "scenes" / "plans"

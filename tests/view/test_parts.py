@@ -14,7 +14,7 @@ from manylights.renderer.options import RenderOptions
 from manylights.scene import transform as tf
 from manylights.scene.mitsuba_xml import load_scene
 from manylights.selective.maps import Rect, ShapesMap, shapes_map
-from manylights.selective.plan import load_plan
+from manylights.selective.plan_file import load_plan
 from manylights.view import protocol
 from manylights.view.camera import Camera, scene_with_camera
 from manylights.view.export import check_name, plan_toml, write_mask

@@ -15,7 +15,7 @@ import pytest
 
 import manylights
 from manylights.renderer.output import read_exr
-from manylights.selective.plan import load_plan
+from manylights.selective.plan_file import load_plan
 from manylights.view.client import RequestError, ViewerClient
 
 from conftest import run
