@@ -20,7 +20,7 @@ from manylights.renderer.accumulate import Accumulator
 from manylights.renderer.options import RenderOptions
 from manylights.renderer.passes import Renderer, default_pass_size
 from manylights.renderer.passloop import (LoopResult, Pass, Sink, check_spp, run_passes,
-                                          sample_passes, start_accumulator)
+                                          sample_passes, shadow_ray_record, start_accumulator)
 from manylights.renderer.progress import Progress
 from manylights.scene.model import Scene
 
@@ -138,11 +138,7 @@ def run_record(scene: Scene, spec, options: RenderOptions, *, spp_done: int, spp
         "compile_seconds": compile_seconds,
         "bvh_seconds": bvh_seconds,
         "samples_per_second": samples_total / wall if wall > 0 else 0.0,
-        "shadow_rays": shadow_rays,
-        "shadow_rays_per_second": shadow_rays / wall if wall > 0 else 0.0,
-        "shadow_rays_blocked": shadow_rays_blocked,
-        # The share of shadow rays that reached their light.
-        "visible_share": 1.0 - shadow_rays_blocked / shadow_rays if shadow_rays else None,
+        **shadow_ray_record(shadow_rays, shadow_rays_blocked, wall),
         "nonfinite_samples": nonfinite,
         "dropped_light_samples": sum(dropped.values()),
         **dropped,

@@ -167,6 +167,14 @@ class Tally:
         self.end = p.sample0 + p.count
 
 
+def shadow_ray_record(cast: int, blocked: int, wall: float) -> dict:
+    """A run record's shadow-ray fields: how many were cast, how fast, how many were blocked,
+    and the share that reached their light."""
+    return {"shadow_rays": cast, "shadow_rays_per_second": cast / wall if wall > 0 else 0.0,
+            "shadow_rays_blocked": blocked,
+            "visible_share": 1.0 - blocked / cast if cast else None}
+
+
 @dataclass
 class LoopResult:
     partial: bool     # stopped by should_stop with passes left

@@ -14,6 +14,7 @@ from manylights.renderer.accumulate import Accumulator
 from manylights.renderer.loop import RenderResult
 from manylights.renderer.options import RenderOptions
 from manylights.renderer.passes import DeviceScene, Renderer
+from manylights.renderer.passloop import shadow_ray_record
 from manylights.renderer.program import render_program_spec, resolve_integrator
 from manylights.scene.model import Scene
 from manylights.selective.allocation import allocation_gain, neyman_bound
@@ -72,10 +73,7 @@ def metadata(scene: Scene, ds: DeviceScene, renderers: list[Renderer], records: 
         "bvh_seconds": ds.bvh_seconds,
         "samples": samples,
         "samples_per_second": samples / wall if wall > 0 else 0.0,
-        "shadow_rays": rays,
-        "shadow_rays_per_second": rays / wall if wall > 0 else 0.0,
-        "shadow_rays_blocked": blocked,
-        "visible_share": 1.0 - blocked / rays if rays else None,
+        **shadow_ray_record(rays, blocked, wall),
         "nonfinite_samples": acc.nonfinite,
         "device": str(ds.device_info),
         "device_version": ds.device_info.version,
