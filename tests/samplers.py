@@ -70,6 +70,9 @@ class SamplerHarness:
         self.program = cl.Program(ctx, spec.source() + '\n#line 1 "test-kernel"\n' + KERNEL).build(
             options=spec.options + device_options(ctx) + ["-Werror"])
         self.cdf_scratch = spec.has("CDF_SCRATCH")
+        # Fetched once: each `program.name` makes a new kernel object.
+        self._sample_kernel = cl.Kernel(self.program, "sample_lights")
+        self._pmfs_kernel = cl.Kernel(self.program, "light_pmfs")
         mf = cl.mem_flags
         ro = mf.READ_ONLY | mf.COPY_HOST_PTR
         self.n = len(scene.lights)
@@ -109,7 +112,7 @@ class SamplerHarness:
         bc, bp = (cl.Buffer(self.ctx, mf.WRITE_ONLY, a.nbytes) for a in (chosen, pmf))
         scratch = cl.Buffer(self.ctx, mf.READ_WRITE,
                             4 * max(1, p * items * self.n if self.cdf_scratch else 1))
-        self.program.sample_lights(
+        self._sample_kernel(
             self.queue, (p * items,), None, *VIEW.args({**self.values, "cdf": scratch}),
             self._points(points), np.uint32(items), np.uint32(per_item), np.uint32(seed), bc, bp)
         cl.enqueue_copy(self.queue, chosen, bc)
@@ -121,7 +124,7 @@ class SamplerHarness:
         p = len(points)
         out = np.empty((p, self.n), np.float32)
         buf = cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY, out.nbytes)
-        self.program.light_pmfs(self.queue, (p, self.n), None, *VIEW.args(self.values),
-                                self._points(points), buf)
+        self._pmfs_kernel(self.queue, (p, self.n), None, *VIEW.args(self.values),
+                          self._points(points), buf)
         cl.enqueue_copy(self.queue, out, buf)
         return out
