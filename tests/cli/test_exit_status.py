@@ -12,6 +12,8 @@ import pytest
 
 from manylights.renderer.output import RESUME_ATTRIBUTE, read_exr
 
+from processes import catches
+
 ROOT = Path(__file__).resolve().parents[2]
 CORNELL = ROOT / "scenes" / "cornell-36.xml"
 
@@ -22,18 +24,6 @@ def small_cornell(folder: Path, width=32, height=24) -> Path:
     p = folder / "cornell-small.xml"
     p.write_text(text)
     return p
-
-
-def catches(pid: int, signum: int) -> bool:
-    """Whether the process has a handler of its own for `signum` (Linux /proc)."""
-    try:
-        status = Path(f"/proc/{pid}/status").read_text()
-    except OSError:
-        return False
-    for line in status.splitlines():
-        if line.startswith("SigCgt:"):
-            return bool(int(line.split()[1], 16) >> (signum - 1) & 1)
-    return False
 
 
 @pytest.mark.parametrize("signum, status", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])

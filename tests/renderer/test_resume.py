@@ -15,6 +15,8 @@ from manylights.renderer.passes import Renderer
 from manylights.renderer.loop import render
 from manylights.scene.mitsuba_xml import load_scene
 
+from processes import catches
+
 ROOT = Path(__file__).resolve().parents[2]
 CORNELL = ROOT / "scenes" / "cornell-36.xml"
 
@@ -30,18 +32,6 @@ def small_cornell(tmp_path, width=32, height=24, name="cornell-small.xml", extra
     p = tmp_path / name
     p.write_text(text + extra)
     return p
-
-
-def catches_sigterm(pid: int) -> bool:
-    """Whether the process has a SIGTERM handler installed (Linux /proc)."""
-    try:
-        status = Path(f"/proc/{pid}/status").read_text()
-    except OSError:
-        return False
-    for line in status.splitlines():
-        if line.startswith("SigCgt:"):
-            return bool(int(line.split()[1], 16) >> (signal.SIGTERM - 1) & 1)
-    return False
 
 
 def test_library_resume_is_bit_identical(tmp_path):
@@ -67,7 +57,7 @@ def test_sigterm_writes_partial_and_resume_matches_uninterrupted(tmp_path):
                              "--spp", "100000", "--pass-size", "1", "--seed", "3", "-o", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     t0 = time.monotonic()
-    while not catches_sigterm(proc.pid):
+    while not catches(proc.pid, signal.SIGTERM):
         assert proc.poll() is None, proc.communicate()
         assert time.monotonic() - t0 < 120, "the render never installed its SIGTERM handler"
         time.sleep(0.05)

@@ -13,39 +13,17 @@ import pytest
 from manylights.lights.registry import REGISTRY
 from manylights.renderer.loop import render
 from manylights.renderer.options import RenderOptions
-from manylights.renderer.passes import DeviceScene, Renderer
+from manylights.renderer.passes import DeviceScene
 from manylights.scene.mitsuba_xml import load_scene
 from manylights.selective.maps import held_out_mean
 from manylights.selective.pilot import TRIAL_SEED_OFFSET, held_out_pilot
 from manylights.selective.plan import Plan, Region, VarianceMap
 from manylights.selective.render import render_selective
 
+from full_renders import H, W, full
+
 ROOT = Path(__file__).resolve().parents[2]
-W, H = 48, 32
 Q = (0.5, 0.9)
-
-
-@pytest.fixture(scope="module")
-def scene():
-    s = load_scene(ROOT / "scenes" / "cornell-36.xml")
-    s.sensor.width, s.sensor.height = W, H
-    return s
-
-
-@pytest.fixture(scope="module")
-def ds(scene):
-    return DeviceScene(scene)
-
-
-_FULL = {}
-
-
-def full(scene, ds, options, spp, seed):
-    key = (options, spp, seed)
-    if key not in _FULL:
-        _FULL[key] = render(scene, options, spp=spp, seed=seed,
-                            renderer=Renderer(scene, options, device_scene=ds))
-    return _FULL[key]
 
 
 def plan(budget=24, rounds=3, estimators=("power", "uniform"), estimator=None, **kw):

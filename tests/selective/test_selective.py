@@ -15,38 +15,13 @@ from manylights.renderer.output import read_exr
 from manylights.selective.maps import Disc, Rect, ShapesMap, relative_variance
 from manylights.selective.plan import Plan, Region, VarianceMap
 from manylights.renderer.passes import DeviceScene, Renderer
-from manylights.renderer.loop import render
 from manylights.selective.render import relative_error, render_adaptive, render_selective
-from manylights.scene.mitsuba_xml import load_scene
+
+from full_renders import H, W, full
 
 ROOT = Path(__file__).resolve().parents[2]
 CORNELL = ROOT / "scenes" / "cornell-36.xml"
 PLANS = ROOT / "scenes" / "plans"
-W, H = 48, 32
-
-
-@pytest.fixture(scope="module")
-def scene():
-    s = load_scene(CORNELL)
-    s.sensor.width, s.sensor.height = W, H
-    return s
-
-
-@pytest.fixture(scope="module")
-def ds(scene):
-    return DeviceScene(scene)
-
-
-_FULL = {}
-
-
-def full(scene, ds, options, spp, seed):
-    """A full render of the whole image (cached across tests)."""
-    key = (options, spp, seed)
-    if key not in _FULL:
-        _FULL[key] = render(scene, options, spp=spp, seed=seed,
-                            renderer=Renderer(scene, options, device_scene=ds))
-    return _FULL[key]
 
 
 def assert_pixels_equal(result, reference, mask):
