@@ -347,12 +347,16 @@ class Renderer:
 
     def resume_learning(self, state: dict, pixels: np.ndarray | None = None) -> None:
         """The learned state (Learner.state) of a partial render, for its next passes."""
+        learner = self._new_learner()
+        learner.restore(state)
+        self._learners[self._learner_key(pixels)] = learner
+
+    def _new_learner(self):
+        """An untrained Learner of this scene's learned layout (made once per renderer)."""
         from manylights.lights.learned import Learner, layout_of
         if self._learned_layout is None:
             self._learned_layout = layout_of(self.scene)
-        learner = Learner(self.ctx, self.queue, self._learned_layout)
-        learner.restore(state)
-        self._learners[self._learner_key(pixels)] = learner
+        return Learner(self.ctx, self.queue, self._learned_layout)
 
     @staticmethod
     def _learner_key(pixels) -> bytes:
@@ -360,26 +364,28 @@ class Renderer:
             np.ascontiguousarray(pixels, np.uint32).tobytes(), digest_size=16).digest()
 
     def _learning_pieces(self, sample0, count, pixels, ranges):
-        """(first sample, count, buffers) of the launches of a pass: one, with no buffers to
-        add, for an estimator that does not learn. A learning one's pass is cut where its
-        tables change (learned.split_at_boundaries), each piece with the tables made for it
-        and the sums it adds to: its render's Learner, by pixel list (a new render starts at
-        sample 0). With per-item ranges the items' sample indices differ, so the tables stay
-        as the render's earlier passes left them."""
+        """Yield (first sample, count, buffers) of the launches of a pass: one, with no
+        buffers to add, for an estimator that does not learn. A learning one's pass is cut
+        where its tables change (learned.split_at_boundaries), each piece's tables made just
+        before it is yielded (so after the pieces before it have run), with the counts it adds
+        to: its render's Learner, by pixel list (a new render starts at sample 0). With
+        per-item ranges the items' sample indices differ, so the tables stay as the render's
+        earlier passes left them."""
         if not self.estimator.learns:
-            return [(sample0, count, {})]
-        from manylights.lights.learned import Learner, layout_of, split_at_boundaries
-        if self._learned_layout is None:
-            self._learned_layout = layout_of(self.scene)
+            yield sample0, count, {}
+            return
+        from manylights.lights.learned import split_at_boundaries
         key = self._learner_key(pixels)
         learner = self._learners.get(key)
         if learner is None or (sample0 == 0 and ranges is None):
-            learner = self._learners[key] = Learner(self.ctx, self.queue, self._learned_layout)
+            learner = self._learners[key] = self._new_learner()
         self.last_learner = learner
         if ranges is not None:
-            return [(sample0, count, learner.launch_buffers(0))]
-        pieces = [(s0, c, learner.launch_buffers(s0)) for s0, c in split_at_boundaries(sample0, count)]
-        return _Prepared(pieces, learner)
+            yield sample0, count, learner.launch_buffers(0)
+            return
+        for s0, c in split_at_boundaries(sample0, count):
+            learner.prepare(s0)
+            yield s0, c, learner.launch_buffers(s0)
 
     def _pass_result(self, events, counters, counters_buf, samples) -> PassResult:
         """Wait for a pass's launches; its counters' totals and kernel seconds."""
@@ -390,19 +396,6 @@ class Renderer:
         totals = dict(zip(COUNTERS, (int(v) for v in counters.sum(axis=0, dtype=np.int64))))
         return PassResult(samples, totals["shadow_rays"], kernel_seconds,
                           {k: totals[k] for k in DROPPED_COUNTERS}, totals)
-
-
-class _Prepared(list):
-    """A learning pass's pieces, each of whose tables are made just before it is launched."""
-
-    def __init__(self, pieces, learner):
-        super().__init__(pieces)
-        self.learner = learner
-
-    def __iter__(self):
-        for s0, c, buffers in list.__iter__(self):
-            self.learner.prepare(s0)
-            yield s0, c, buffers
 
 
 def _joined(parts: list[PassResult], samples_axis) -> PassResult:
