@@ -49,6 +49,10 @@ TREE_SIN_SLACK = _c("TREE_SIN_SLACK", 1.0e-4,
                     "Angular slack added to the sine of a bounding sphere's half-angle, so "
                     "that float32 error (~1e-6 rad) never culls a node that can contribute "
                     "(cl/lights/tree.cl explains)")
+TREE_PLANE_SLACK = _c("TREE_PLANE_SLACK", 1.0e-5,
+                      "The light tree's box tests (a box behind a point's tangent plane, a "
+                      "point behind every light's emitting side) cull only beyond this share "
+                      "of the coordinates' magnitude, far beyond float32 error (~5e-7)")
 TREE_IMPORTANCE_MAX = _c("TREE_IMPORTANCE_MAX", 2.0**126,
                          "Largest node importance: half FLT_MAX, so that a sum of two (a "
                          "child's weight) stays finite")

@@ -15,7 +15,7 @@ from manylights.renderer.options import RenderOptions
 from manylights.renderer.scene_params import scene_view
 
 # The scene a light sampler reads; the Scene's other fields are NULL (scene_params.scene_view).
-VIEW = scene_view(["lights", "alias", "tree", "tree_trails", "cdf", "num_lights",
+VIEW = scene_view(["lights", "alias", "tree", "tree_frame", "tree_trails", "cdf", "num_lights",
                    "learned_light_group", "learned_grid", "learned_table"])
 
 KERNEL = """

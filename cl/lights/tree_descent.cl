@@ -55,28 +55,70 @@ typedef struct {
     int small;   /* 0: the first child, 1: the second */
 } TreeSplit;
 
+/* The tree's frame (tree_frame): the quantised boxes' origin and step, and the largest
+ * coordinate magnitude of the lights' box, for the plane tests' slack. */
+typedef struct {
+    float3 origin, step;
+    float magnitude;
+} TreeFrame;
+
+inline TreeFrame tree_frame(const Scene *s)
+{
+    TreeFrame f;
+    float4 a = vload4(0, s->tree_frame), b = vload4(1, s->tree_frame);
+    f.origin = a.xyz;
+    f.step = b.xyz;
+    f.magnitude = b.w;
+    return f;
+}
+
+inline bool tree_is_leaf(global const LightTreeNode *node) { return node->child <= 0; }
+
+/* A leaf's light (NO_LIGHT for the dummy leaf of a tree without lights). */
+inline int tree_leaf_light(global const LightTreeNode *node) { return -node->child - 1; }
+
 /* Up to four nodes' bounds, one per lane (float4 arithmetic: one SIMD evaluation). */
 typedef struct {
-    float4 cx, cy, cz, r;        /* bounding sphere */
-    float4 wx, wy, wz;           /* normal cone axis */
-    float4 cos_o, sin_o;         /* normal cone half-angle */
-    float4 phi;                  /* power */
+    float4 lx, ly, lz, hx, hy, hz;   /* box */
+    float4 cx, cy, cz, r;            /* its bounding sphere */
+    float4 wx, wy, wz;               /* normal cone axis (|w| <= 1, within 2e-5 of unit) */
+    float4 cos_o, sin_o;             /* normal cone half-angle */
+    float4 phi;                      /* power */
 } TreeBounds4;
 
-inline TreeBounds4 tree_bounds4(global const LightTreeNode *tree, int4 i)
+inline float tree_phi(ushort bits) { return as_float((uint)bits << 16); }
+
+/* The box's corners decoded exactly as the host's quantisation checked them (no fused
+ * multiply-add: the host verified containment of these roundings), and the sphere around
+ * it widened by 4 float32 ulps of its largest coordinate, so that it contains the box and
+ * the points the device computes on its lights. */
+inline TreeBounds4 tree_bounds4(global const LightTreeNode *tree, const TreeFrame *f, int4 i)
 {
+    #pragma OPENCL FP_CONTRACT OFF
     global const LightTreeNode *a = &tree[i.x], *b = &tree[i.y], *c = &tree[i.z], *d = &tree[i.w];
     TreeBounds4 t;
-    t.cx = (float4)(a->centre[0], b->centre[0], c->centre[0], d->centre[0]);
-    t.cy = (float4)(a->centre[1], b->centre[1], c->centre[1], d->centre[1]);
-    t.cz = (float4)(a->centre[2], b->centre[2], c->centre[2], d->centre[2]);
-    t.r = (float4)(a->radius, b->radius, c->radius, d->radius);
-    t.wx = (float4)(a->w[0], b->w[0], c->w[0], d->w[0]);
-    t.wy = (float4)(a->w[1], b->w[1], c->w[1], d->w[1]);
-    t.wz = (float4)(a->w[2], b->w[2], c->w[2], d->w[2]);
+    t.lx = f->origin.x + convert_float4((ushort4)(a->lo[0], b->lo[0], c->lo[0], d->lo[0])) * f->step.x;
+    t.ly = f->origin.y + convert_float4((ushort4)(a->lo[1], b->lo[1], c->lo[1], d->lo[1])) * f->step.y;
+    t.lz = f->origin.z + convert_float4((ushort4)(a->lo[2], b->lo[2], c->lo[2], d->lo[2])) * f->step.z;
+    t.hx = f->origin.x + convert_float4((ushort4)(a->hi[0], b->hi[0], c->hi[0], d->hi[0])) * f->step.x;
+    t.hy = f->origin.y + convert_float4((ushort4)(a->hi[1], b->hi[1], c->hi[1], d->hi[1])) * f->step.y;
+    t.hz = f->origin.z + convert_float4((ushort4)(a->hi[2], b->hi[2], c->hi[2], d->hi[2])) * f->step.z;
+    t.cx = 0.5f * (t.lx + t.hx);
+    t.cy = 0.5f * (t.ly + t.hy);
+    t.cz = 0.5f * (t.lz + t.hz);
+    float4 ex = 0.5f * (t.hx - t.lx), ey = 0.5f * (t.hy - t.ly), ez = 0.5f * (t.hz - t.lz);
+    float4 mag = fmax(fmax(fmax(fabs(t.lx), fabs(t.hx)), fmax(fabs(t.ly), fabs(t.hy))),
+                      fmax(fabs(t.lz), fabs(t.hz)));
+    float4 e2 = ex * ex + ey * ey + ez * ez;
+    t.r = (float4)(__builtin_sqrtf(e2.x), __builtin_sqrtf(e2.y), __builtin_sqrtf(e2.z),
+                   __builtin_sqrtf(e2.w)) * (1.0f + 0x1.0p-20f) + mag * 0x1.0p-21f;
+    const float k = 1.0f / 32767.0f;
+    t.wx = convert_float4((short4)(a->w[0], b->w[0], c->w[0], d->w[0])) * k;
+    t.wy = convert_float4((short4)(a->w[1], b->w[1], c->w[1], d->w[1])) * k;
+    t.wz = convert_float4((short4)(a->w[2], b->w[2], c->w[2], d->w[2])) * k;
     t.cos_o = (float4)(a->cos_theta_o, b->cos_theta_o, c->cos_theta_o, d->cos_theta_o);
     t.sin_o = (float4)(a->sin_theta_o, b->sin_theta_o, c->sin_theta_o, d->sin_theta_o);
-    t.phi = (float4)(a->phi, b->phi, c->phi, d->phi);
+    t.phi = (float4)(tree_phi(a->phi), tree_phi(b->phi), tree_phi(c->phi), tree_phi(d->phi));
     return t;
 }
 
@@ -101,6 +143,13 @@ inline float4 tree_sin_sub_clamped(float4 sin_a, float4 cos_a, float4 sin_b, flo
     return select(sin_a * cos_b - cos_a * sin_b, (float4)(0.0f), cos_a > cos_b);
 }
 
+/* max over the box [lo, hi] of a (x - p) along one axis. */
+inline float4 tree_axis_max(float4 a, float4 lo, float4 hi, float p)
+{
+    #pragma OPENCL FP_CONTRACT OFF
+    return fmax(a * (lo - p), a * (hi - p));
+}
+
 /* pbrt-v4's LightBounds::Importance of four nodes at the shading point (p, n), for one-sided
  * Lambertian receivers: phi cos(theta') / d^2 times cos(max(0, theta_i - theta_b)), where
  * - d^2 is the squared distance to the sphere's centre, clamped below by its radius (as pbrt
@@ -113,10 +162,18 @@ inline float4 tree_sin_sub_clamped(float4 sin_a, float4 cos_a, float4 sin_b, flo
  * - theta_i the angle between n and the direction from p to the centre: the *signed* cosine
  *   (not pbrt's |cos|, our receivers reflect on their normal's side only), so a node whose
  *   whole bounding sphere is below p's horizon has importance 0.
+ * Two exact tests on the box cull what the sphere cannot (a sphere around lights just behind
+ * a wall's plane reaches in front of it; from a point inside a sphere every direction is
+ * admitted): importance 0 where the whole box is on or behind p's tangent plane
+ * (max over the box of n.(x - p) <= 0), and where p is behind every light's emitting side
+ * (max over the box of w.(p - x), plus the farthest corner's distance times sin theta_o,
+ * <= 0: for every normal m within theta_o of w and every x in the box, m.(p - x) <= 0; exact
+ * for one one-sided light). Each test culls only below -TREE_PLANE_SLACK times the
+ * coordinates' magnitude, far beyond float32 error.
  * Sines of the angles between vectors come from cross products, not sqrt(1 - cos^2), which
  * would err by ~3e-4 rad near 0 and pi. Each result is positive (at least FLT_MIN, at most
  * TREE_IMPORTANCE_MAX) wherever it is not culled. */
-inline float4 tree_importance4(const TreeBounds4 *b, float3 p, float3 n)
+inline float4 tree_importance4(const TreeBounds4 *b, float3 p, float3 n, float magnitude)
 {
     #pragma OPENCL FP_CONTRACT OFF
     float4 vx = p.x - b->cx, vy = p.y - b->cy, vz = p.z - b->cz;  /* from the centre to p */
@@ -143,15 +200,30 @@ inline float4 tree_importance4(const TreeBounds4 *b, float3 p, float3 n)
     float4 sin_i = tree_sqrt4(tx * tx + ty * ty + tz * tz) * inv_d;
     float4 cos_ip = tree_cos_sub_clamped(sin_i, cos_i, sin_b, cos_b);
 
-    float4 importance = fmin(fmax(b->phi * cos_p / d2c * cos_ip, FLT_MIN), TREE_IMPORTANCE_MAX);
-    return select((float4)(0.0f), importance, (cos_p > TREE_COS_THETA_E) & (cos_ip > 0.0f));
-}
+    /* The box tests. */
+    float slack = TREE_PLANE_SLACK * fmax(fmax(fmax(fabs(p.x), fabs(p.y)), fabs(p.z)), magnitude);
+    float4 above = tree_axis_max((float4)(n.x), b->lx, b->hx, p.x)
+                 + tree_axis_max((float4)(n.y), b->ly, b->hy, p.y)
+                 + tree_axis_max((float4)(n.z), b->lz, b->hz, p.z);
+    float4 fx = fmax(fabs(b->lx - p.x), fabs(b->hx - p.x));
+    float4 fy = fmax(fabs(b->ly - p.y), fabs(b->hy - p.y));
+    float4 fz = fmax(fabs(b->lz - p.z), fabs(b->hz - p.z));
+    float4 front = tree_axis_max(-b->wx, b->lx, b->hx, p.x)     /* max over x of w.(p - x) */
+                 + tree_axis_max(-b->wy, b->ly, b->hy, p.y)
+                 + tree_axis_max(-b->wz, b->lz, b->hz, p.z);
+    float4 far = tree_sqrt4(fx * fx + fy * fy + fz * fz);
+    int4 behind = (b->cos_o >= 0.0f) & (front + far * b->sin_o <= -slack);
 
+    float4 importance = fmin(fmax(b->phi * cos_p / d2c * cos_ip, FLT_MIN), TREE_IMPORTANCE_MAX);
+    return select((float4)(0.0f), importance,
+                  (cos_p > TREE_COS_THETA_E) & (cos_ip > 0.0f) & (above > -slack) & ~behind);
+}
 /* The importance of one node (every lane the same node). */
-inline float light_bounds_importance(global const LightTreeNode *tree, int node, float3 p, float3 n)
+inline float light_bounds_importance(global const LightTreeNode *tree, const TreeFrame *f,
+                                     int node, float3 p, float3 n)
 {
-    TreeBounds4 b = tree_bounds4(tree, (int4)(node));
-    return tree_importance4(&b, p, n).x;
+    TreeBounds4 b = tree_bounds4(tree, f, (int4)(node));
+    return tree_importance4(&b, p, n, f->magnitude).x;
 }
 
 /* The choice between two children of weights wa, wb, or of powers pa, pb where both weights
@@ -186,20 +258,21 @@ typedef struct {
     float4 imp, phi;
 } TreeStep;
 
-inline TreeStep tree_step(global const LightTreeNode *tree, const ShadingPoint *sp, int node,
-                          global const uchar *factors, int num_factored)
+inline TreeStep tree_step(global const LightTreeNode *tree, const TreeFrame *f,
+                          const ShadingPoint *sp, int node, global const uchar *factors,
+                          int num_factored)
 {
     TreeStep t;
     t.first = tree[node].child;
     global const LightTreeNode *a = &tree[t.first], *b = &tree[t.first + 1];
-    t.a_leaf = a->is_leaf;
-    t.b_leaf = b->is_leaf;
-    t.phi_a = a->phi;
-    t.phi_b = b->phi;
+    t.a_leaf = tree_is_leaf(a);
+    t.b_leaf = tree_is_leaf(b);
+    t.phi_a = tree_phi(a->phi);
+    t.phi_b = tree_phi(b->phi);
     int a0 = t.a_leaf ? t.first : a->child, b0 = t.b_leaf ? t.first + 1 : b->child;
     t.lane = (int4)(a0, t.a_leaf ? a0 : a0 + 1, b0, t.b_leaf ? b0 : b0 + 1);
-    TreeBounds4 bounds = tree_bounds4(tree, t.lane);
-    t.imp = tree_importance4(&bounds, sp->p, sp->n);
+    TreeBounds4 bounds = tree_bounds4(tree, f, t.lane);
+    t.imp = tree_importance4(&bounds, sp->p, sp->n, f->magnitude);
     t.phi = bounds.phi;
     if (factors) {
         /* The learned estimator's factors on the nodes 0 .. num_factored - 1 (a factor k /
@@ -234,23 +307,24 @@ inline TreeSplit tree_step_split_within(const TreeStep *t, int side)
 
 /* Can any light contribute at all: a tree with a light of positive power, and the root's
  * importance positive. */
-inline bool tree_root_usable(const Scene *s, const ShadingPoint *sp)
+inline bool tree_root_usable(const Scene *s, const TreeFrame *f, const ShadingPoint *sp)
 {
     global const LightTreeNode *root = &s->tree[0];
-    if (s->num_lights <= 0 || (root->is_leaf && root->child < 0))
+    if (s->num_lights <= 0 || (tree_is_leaf(root) && tree_leaf_light(root) < 0))
         return false;
-    return light_bounds_importance(s->tree, 0, sp->p, sp->n) > 0.0f;
+    return light_bounds_importance(s->tree, f, 0, sp->p, sp->n) > 0.0f;
 }
 
 /* The descent from `node` at (even) `depth` down to a leaf or to depth `stop`; the choices'
  * probabilities multiply *pmf. `factors` (NULL for none): the learned estimator's factors on
  * the importances of nodes 0 .. num_factored - 1. */
-inline int tree_descend(global const LightTreeNode *tree, const ShadingPoint *sp, int node,
+inline int tree_descend(global const LightTreeNode *tree, const TreeFrame *fr,
+                        const ShadingPoint *sp, int node,
                         int depth, int stop, FixedUniform *f, float *pmf,
                         global const uchar *factors, int num_factored)
 {
-    while (depth < stop && !tree[node].is_leaf) {
-        TreeStep st = tree_step(tree, sp, node, factors, num_factored);
+    while (depth < stop && !tree_is_leaf(&tree[node])) {
+        TreeStep st = tree_step(tree, fr, sp, node, factors, num_factored);
         TreeSplit t = tree_step_split(&st);
         bool to_small = fixed_choose(f, t.q);
         *pmf *= to_small ? t.q : 1.0f - t.q;
@@ -269,12 +343,13 @@ inline int tree_descend(global const LightTreeNode *tree, const ShadingPoint *sp
 }
 
 /* The same path retraced from a trail (bit d: the second child at depth d). */
-inline int tree_retrace(global const LightTreeNode *tree, const ShadingPoint *sp, int node,
+inline int tree_retrace(global const LightTreeNode *tree, const TreeFrame *fr,
+                        const ShadingPoint *sp, int node,
                         int depth, int stop, ulong trail, float *pmf,
                         global const uchar *factors, int num_factored)
 {
-    while (depth < stop && !tree[node].is_leaf) {
-        TreeStep st = tree_step(tree, sp, node, factors, num_factored);
+    while (depth < stop && !tree_is_leaf(&tree[node])) {
+        TreeStep st = tree_step(tree, fr, sp, node, factors, num_factored);
         TreeSplit t = tree_step_split(&st);
         int side = (int)((trail >> depth) & 1ul);
         *pmf *= side == t.small ? t.q : 1.0f - t.q;
@@ -291,39 +366,42 @@ inline int tree_retrace(global const LightTreeNode *tree, const ShadingPoint *sp
     return node;
 }
 
-/* The tree's sample and pmf (tree_sampler_sample, tree_sampler_pmf), with the importances of nodes 0 .. num_factored - 1 multiplied
- * by `factors` (NULL: the tree's own weights). */
+/* The tree's sample and pmf (tree_sampler_sample, tree_sampler_pmf), with the importances of
+ * nodes 0 .. num_factored - 1 multiplied by `factors` (NULL: the tree's own weights). */
 inline LightChoice tree_sampler_sample(const Scene *s, const ShadingPoint *sp, float2 u,
-                               global const uchar *factors, int num_factored)
+                                       global const uchar *factors, int num_factored)
 {
     LightChoice c;
     c.light = NO_LIGHT;
     c.pmf = 0.0f;
-    if (!tree_root_usable(s, sp))
+    TreeFrame fr = tree_frame(s);
+    if (!tree_root_usable(s, &fr, sp))
         return c;
     global const LightTreeNode *tree = s->tree;
     FixedUniform f = fixed_uniform(u);
     float pmf = 1.0f;
-    int node = tree_descend(tree, sp, 0, 0, TREE_MAX_DEPTH, &f, &pmf, factors, num_factored);
-    if (!tree[node].is_leaf)                  /* cannot happen: the depth is at most 63 */
+    int node = tree_descend(tree, &fr, sp, 0, 0, TREE_MAX_DEPTH, &f, &pmf, factors, num_factored);
+    if (!tree_is_leaf(&tree[node]))           /* cannot happen: the depth is at most 63 */
         return c;
-    c.light = tree[node].child;
+    c.light = tree_leaf_light(&tree[node]);
     c.pmf = pmf;
     return c;
 }
 
 inline float tree_sampler_pmf(const Scene *s, const ShadingPoint *sp, int light,
-                      global const uchar *factors, int num_factored)
+                              global const uchar *factors, int num_factored)
 {
     if (light < 0 || light >= s->num_lights)
         return 0.0f;
     ulong trail = s->tree_trails[light];
     if (trail >> 63)                          /* not in the tree: zero power */
         return 0.0f;
-    if (!tree_root_usable(s, sp))
+    TreeFrame fr = tree_frame(s);
+    if (!tree_root_usable(s, &fr, sp))
         return 0.0f;
     float pmf = 1.0f;
-    int node = tree_retrace(s->tree, sp, 0, 0, TREE_MAX_DEPTH, trail, &pmf, factors,
+    int node = tree_retrace(s->tree, &fr, sp, 0, 0, TREE_MAX_DEPTH, trail, &pmf, factors,
                             num_factored);
-    return (s->tree[node].is_leaf && s->tree[node].child == light) ? pmf : 0.0f;
+    global const LightTreeNode *leaf = &s->tree[node];
+    return (tree_is_leaf(leaf) && tree_leaf_light(leaf) == light) ? pmf : 0.0f;
 }

@@ -60,15 +60,17 @@ class LearnedLayout:
         return int(self.group_node.shape[0])
 
 
-def node_depths(nodes: np.ndarray) -> np.ndarray:
-    """(num_nodes,) int: edges from the root (siblings adjacent, as lights.tree lays them)."""
-    depth = np.zeros(len(nodes), np.int64)
+def node_depths(tree) -> np.ndarray:
+    """(num_nodes,) int: edges from the root of a LightTree (siblings adjacent, as lights.tree
+    lays them)."""
+    is_leaf, child = tree.is_leaf, tree.child
+    depth = np.zeros(tree.num_nodes, np.int64)
     level = np.array([0])
     d = 0
     while level.size:
         depth[level] = d
-        interior = level[nodes["is_leaf"][level] == 0]
-        first = nodes["child"][interior].astype(np.int64)
+        interior = level[~is_leaf[level]]
+        first = child[interior]
         level = np.concatenate([first, first + 1]) if first.size else first
         d += 1
     return depth
@@ -95,14 +97,13 @@ def build_layout(tree, bounds_min, bounds_max, max_groups: int = MAX_GROUPS,
     box [bounds_min, bounds_max] of the scene."""
     if cells & (cells - 1) or cells < 1:
         raise ValueError(f"cells must be a power of two (got {cells})")
-    nodes = tree.nodes
-    depths = node_depths(nodes)
-    is_leaf = nodes["is_leaf"] != 0
+    depths = node_depths(tree)
+    is_leaf, child = tree.is_leaf, tree.child
     cut = choose_cut_depth(depths, is_leaf, max_groups, max_nodes)
     num_nodes = int(np.count_nonzero(depths <= cut))
     in_cut = (depths == cut) | (is_leaf & (depths < cut))
     group_node = np.flatnonzero(in_cut).astype(np.int32)
-    group_of_node = np.full(len(nodes), -1, np.int64)
+    group_of_node = np.full(tree.num_nodes, -1, np.int64)
     group_of_node[group_node] = np.arange(len(group_node))
     # Each node's groups, bottom-up: a group is below itself, an interior node above the
     # cut has its two children's.
@@ -110,7 +111,7 @@ def build_layout(tree, bounds_min, bounds_max, max_groups: int = MAX_GROUPS,
     node_groups[group_node, np.arange(len(group_node))] = True
     for d in range(cut - 1, -1, -1):
         for x in np.flatnonzero((depths == d) & ~is_leaf):
-            c = int(nodes["child"][x])
+            c = int(child[x])
             node_groups[x] = node_groups[c] | node_groups[c + 1]
     # Each light's group, walking its trail down to the cut.
     trails = tree.trails
@@ -119,9 +120,9 @@ def build_layout(tree, bounds_min, bounds_max, max_groups: int = MAX_GROUPS,
     node = np.zeros(idx.size, np.int64)
     t = trails[idx]
     for d in range(cut):
-        interior = nodes["is_leaf"][node] == 0
+        interior = ~is_leaf[node]
         bit = ((t >> np.uint64(d)) & np.uint64(1)).astype(np.int64)
-        node = np.where(interior, nodes["child"][node].astype(np.int64) + bit, node)
+        node = np.where(interior, child[node] + bit, node)
     g = group_of_node[node]
     assert np.all(g >= 0), "every light in the tree lies below one cut node"
     light_group[idx] = g

@@ -38,13 +38,15 @@ ALIAS = LightStructure(
 
 def _build_tree(scene, bvh):
     tree = last_light_tree(scene.lights)
-    return {"tree": tree.nodes, "tree_trails": tree.trails}
+    return {"tree": tree.nodes, "tree_frame": tree.frame, "tree_trails": tree.trails}
 
 
 TREE = LightStructure(
     "tree", "The light BVH (manylights.lights.tree) and each light's trail through it",
     buffers=(buffer("tree", LIGHT_TREE_NODE, "tree, ris (tree source): 2N - 1 nodes",
                     count=lambda t, n: max(2 * n - 1, 1)),
+             buffer("tree_frame", "float", "origin x, y, z, 0, step x, y, z and the "
+                    "coordinates' magnitude of the nodes' quantised boxes", count=lambda t, n: 8),
              buffer("tree_trails", "ulong", "per light: the branches from the root to it",
                     count=lambda t, n: max(n, 1))),
     build=_build_tree,

@@ -70,6 +70,8 @@ from manylights.constants import TREE_MAX_DEPTH
 from manylights.scene.model import LIGHT_PARALLELOGRAM, LIGHT_POINT, Lights
 from manylights.lights.cones import (THETA_E, _cross, _m_omega_estimate, _norm,  # noqa: F401
                                      cone_union, m_omega)
+from manylights.lights.tree_nodes import (decoded, pack_nodes, round_down_f32, round_up_f32,
+                                          tree_frame)
 from manylights.lights.tree_reference import node_importance  # noqa: F401  (tests use it from here)
 
 DEPTH_LIMIT = TREE_MAX_DEPTH - 1        # trails are 64-bit; bit 63 marks "not in the tree"
@@ -80,15 +82,29 @@ _LIGHT_CHUNK = 1 << 17                  # lights binned together (soft limit; ~4
 _NODE_CHUNK = 1 << 16                   # nodes (or lights) converted together
 _F32_MIN = float(np.finfo(np.float32).tiny)
 _F32_MAX = float(np.finfo(np.float32).max)
-_FLT_EPS = float(np.finfo(np.float32).eps)
 
 
 @dataclass
 class LightTree:
     nodes: np.ndarray     # LIGHT_TREE_NODE_DTYPE, (num_nodes,)
+    frame: np.ndarray     # (8,) float32: the frame the nodes' boxes are quantised in
     trails: np.ndarray    # (N,) uint64; NOT_IN_TREE for lights left out (zero power)
     depth: int            # most edges from the root to a leaf (<= DEPTH_LIMIT)
     phi64: np.ndarray | None = None   # (num_nodes,) float64 power before the float32 cast
+
+    @property
+    def is_leaf(self) -> np.ndarray:
+        return self.nodes["child"] <= 0
+
+    @property
+    def child(self) -> np.ndarray:
+        """(num_nodes,) int64: an interior node's first child, a leaf's light (-1: none)."""
+        c = self.nodes["child"].astype(np.int64)
+        return np.where(c <= 0, -c - 1, c)
+
+    def decoded(self) -> np.ndarray:
+        """The nodes' bounds as the device computes with them (tree_nodes.DECODED_DTYPE)."""
+        return decoded(self.nodes, self.frame)
 
     @property
     def num_nodes(self) -> int:
@@ -102,7 +118,7 @@ class LightTree:
     @property
     def nbytes(self) -> int:
         """Device memory of the two buffers."""
-        return int(self.nodes.nbytes + self.trails.nbytes)
+        return int(self.nodes.nbytes + self.frame.nbytes + self.trails.nbytes)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -147,56 +163,22 @@ def _need(count):
     return np.frexp(np.maximum(np.asarray(count, np.int64) - 1, 0).astype(np.float64))[1]
 
 
-def _round_down_f32(x):
-    y = x.astype(np.float32)
-    return np.where(y.astype(np.float64) > x, np.nextafter(y, np.float32(-np.inf)), y)
-
-
-def _round_up_f32(x):
-    y = x.astype(np.float32)
-    return np.where(y.astype(np.float64) < x, np.nextafter(y, np.float32(np.inf)), y)
-
-
-def _sin_of_cos(cos_o):
-    """float32 sine of the angles whose float32 cosines are cos_o, from float64."""
-    c = np.asarray(cos_o, np.float64)
-    return np.sqrt(np.maximum((1.0 - c) * (1.0 + c), 0.0)).astype(np.float32)
-
-
-def bounding_spheres(bmin, bmax):
-    """The spheres the device bounds nodes by, from float32 boxes (K, 3): centre (K, 3) float32
-    (the box centre, rounded), radius (K,) float32 such that the sphere contains the box
-    exactly: the float64 distance from the float32 centre to the farthest corner, widened by
-    4 float32 ulps of the box's largest coordinate (so that points the device computes on a
-    light, p + a e1 + b e2 in float32, are inside too) and rounded up."""
-    lo = np.asarray(bmin, np.float32).astype(np.float64)
-    hi = np.asarray(bmax, np.float32).astype(np.float64)
-    centre = (0.5 * (lo + hi)).astype(np.float32)
-    c = centre.astype(np.float64)
-    half = np.maximum(c - lo, hi - c)
-    mag = np.maximum(np.abs(lo), np.abs(hi)).max(axis=-1)
-    r = np.sqrt(np.einsum("...i,...i->...", half, half)) * (1.0 + 1e-12) + 4.0 * _FLT_EPS * mag
-    return centre, _round_up_f32(r)
-
-
 def _outward_f32(lo, hi):
     """float64 box corners (3, n) rounded outward to float32, in chunks (memory)."""
     out_lo = np.empty(lo.shape, np.float32)
     out_hi = np.empty(hi.shape, np.float32)
     for i in range(0, lo.shape[1], _NODE_CHUNK):
         j = i + _NODE_CHUNK
-        out_lo[:, i:j] = _round_down_f32(lo[:, i:j])
-        out_hi[:, i:j] = _round_up_f32(hi[:, i:j])
+        out_lo[:, i:j] = round_down_f32(lo[:, i:j])
+        out_hi[:, i:j] = round_up_f32(hi[:, i:j])
     return out_lo, out_hi
 
 
 def _dummy_tree(trails):
-    nodes = np.zeros(1, LIGHT_TREE_NODE_DTYPE)
-    nodes["w"] = (0.0, 0.0, 1.0)
-    nodes["cos_theta_o"] = 1.0
-    nodes["child"] = -1
-    nodes["is_leaf"] = 1
-    return LightTree(nodes, trails, 0, np.zeros(1))
+    frame = tree_frame(np.zeros(3), np.zeros(3))
+    nodes = pack_nodes(np.zeros((1, 3)), np.zeros((1, 3)), [(0.0, 0.0, 1.0)], [0.0], [0.0],
+                       [-1], [True], frame)
+    return LightTree(nodes, frame, trails, 0, np.zeros(1))
 
 
 # Rows of the active per-light array (float32, structure of arrays: one np.take moves all).
@@ -369,26 +351,16 @@ def build_light_tree(lights: Lights, buckets: int = BUCKETS) -> LightTree:
     child[lf] = idx[pos]                          # leaves name their light
     del idx, pos, lf
 
-    # The device's records; each temporary is freed as soon as its field is written, and the
-    # conversions go in chunks (the peak of a 10^6-light build is here: benchmarks/light_memory).
+    # The device's records (manylights.lights.tree_nodes), converted in chunks (the peak of a
+    # 10^6-light build is here: benchmarks/light_memory).
+    frame = tree_frame(bmin[0], bmax[0])
     nodes = np.zeros(num_nodes, LIGHT_TREE_NODE_DTYPE)
-    nodes["child"] = child
-    nodes["is_leaf"] = is_leaf
-    del child, is_leaf
-    nodes["phi"] = np.clip(nphi, _F32_MIN, _F32_MAX)
-    w_out, centre, radius = nodes["w"], nodes["centre"], nodes["radius"]   # views
-    cos_o, sin_o = nodes["cos_theta_o"], nodes["sin_theta_o"]
     for i in range(0, num_nodes, _NODE_CHUNK):
         j = min(num_nodes, i + _NODE_CHUNK)
-        w_out[i:j] = nw[:, i:j].T
-        cos_o[i:j] = np.clip(_round_down_f32(np.cos(nth[i:j])), -1.0, 1.0)
-        sin_o[i:j] = _sin_of_cos(cos_o[i:j])
-    del nw, nth
-    for i in range(0, num_nodes, _NODE_CHUNK):
-        j = min(num_nodes, i + _NODE_CHUNK)
-        centre[i:j], radius[i:j] = bounding_spheres(bmin[i:j], bmax[i:j])
-    del bmin, bmax
-    return LightTree(nodes, trails, depth, nphi)
+        pack_nodes(bmin[i:j], bmax[i:j], nw[:, i:j].T, nth[i:j], nphi[i:j], child[i:j],
+                   is_leaf[i:j], frame, out=nodes[i:j])
+    del child, is_leaf, nw, nth, bmin, bmax
+    return LightTree(nodes, frame, trails, depth, nphi)
 
 
 def _chunks(s_start, s_count):

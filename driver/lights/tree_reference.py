@@ -5,19 +5,26 @@ from __future__ import annotations
 
 import numpy as np
 
-from manylights.constants import TREE_COS_THETA_E, TREE_IMPORTANCE_MAX, TREE_SIN_SLACK
+from manylights.constants import (TREE_COS_THETA_E, TREE_IMPORTANCE_MAX, TREE_PLANE_SLACK,
+                                  TREE_SIN_SLACK)
 
 _F32_MIN = float(np.finfo(np.float32).tiny)
 
 
-def node_importance(nodes: np.ndarray, p, n) -> np.ndarray:
+def node_importance(nodes: np.ndarray, p, n, magnitude: float) -> np.ndarray:
     """float64 reference of tree_importance4 in cl/lights/tree_descent.cl: the importance of each
-    node (LIGHT_TREE_NODE_DTYPE, (K,)) at each shading point p (P, 3) with normal n (P, 3), as
-    (P, K); the same formulas, slack and clamps, without float32 rounding."""
+    node (decoded, manylights.lights.tree_nodes.DECODED_DTYPE, (K,)) at each shading point p
+    (P, 3) with normal n (P, 3), as (P, K); `magnitude`: the tree frame's coordinate magnitude.
+    The same formulas, slack and clamps, without float32 rounding."""
     p = np.asarray(p, np.float64).reshape(-1, 1, 3)
     n = np.asarray(n, np.float64).reshape(-1, 1, 3)
-    v = p - nodes["centre"].astype(np.float64)                    # (P, K, 3)
-    r = nodes["radius"].astype(np.float64)
+    lo = nodes["lo"].astype(np.float64)
+    hi = nodes["hi"].astype(np.float64)
+    centre = 0.5 * (lo + hi)
+    ext = 0.5 * (hi - lo)
+    mag = np.maximum(np.abs(lo), np.abs(hi)).max(axis=-1)
+    r = np.linalg.norm(ext, axis=-1) * (1.0 + 2.0**-20) + mag * 2.0**-21
+    v = p - centre                                                # (P, K, 3)
     d2 = np.einsum("...i,...i->...", v, v)
     d2c = np.maximum(np.maximum(d2, r), _F32_MIN)
     d = np.sqrt(d2)
@@ -42,6 +49,16 @@ def node_importance(nodes: np.ndarray, p, n) -> np.ndarray:
     cos_i = -np.einsum("...i,...i->...", n, v) * inv_d
     sin_i = np.linalg.norm(np.cross(n, v), axis=-1) * inv_d
     cos_ip, _ = sub(sin_i, cos_i, sin_b, cos_b)
+
+    # The box tests: the box behind p's tangent plane, p behind every light's emitting side.
+    slack = TREE_PLANE_SLACK * np.maximum(np.abs(p).max(axis=-1), magnitude)     # (P, 1)
+    dl, dh = lo - p, hi - p                                       # (P, K, 3)
+    above = np.maximum(n * dl, n * dh).sum(axis=-1)
+    front = np.maximum(-w * dl, -w * dh).sum(axis=-1)
+    far = np.linalg.norm(np.maximum(np.abs(dl), np.abs(dh)), axis=-1)
+    behind = (cos_o >= 0) & (front + far * sin_o <= -slack)
+
     imp = nodes["phi"].astype(np.float64) * cos_p / d2c * cos_ip
     imp = np.clip(imp, _F32_MIN, TREE_IMPORTANCE_MAX)
-    return np.where((cos_p > TREE_COS_THETA_E) & (cos_ip > 0), imp, 0.0)
+    keep = (cos_p > TREE_COS_THETA_E) & (cos_ip > 0) & (above > -slack) & ~behind
+    return np.where(keep, imp, 0.0)

@@ -27,7 +27,7 @@ import numpy as np
 
 # numpy base types of stored fields and their C names.
 C_NAMES = {"<f4": "float", "<i4": "int", "<u4": "uint", "<i8": "long", "<u8": "ulong",
-           "<f8": "double", "|u1": "uchar", "|i1": "char"}
+           "<f8": "double", "|u1": "uchar", "|i1": "char", "<u2": "ushort", "<i2": "short"}
 # C scalar and element types the parameters use: size in bytes, numpy type of a scalar.
 C_SCALARS = {"float": (4, np.float32), "int": (4, np.int32), "uint": (4, np.uint32),
              "long": (8, np.int64), "ulong": (8, np.uint64), "double": (8, np.float64),

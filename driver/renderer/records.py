@@ -56,18 +56,20 @@ ALIAS_ENTRY = Struct("AliasEntry", "Walker/Vose alias table for power-proportion
 LIGHT_TREE_NODE = Struct(
     "LightTreeNode",
     "A node of the light BVH (Conty Estevez & Kulla 2018, as pbrt-v4's BVHLightSampler; "
-    "manylights.lights.tree); siblings are adjacent, so the two children the descent "
-    "evaluates together are one read. The bounding sphere (not pbrt's box) is what the "
-    "importance uses, computed on the host, so the device does not recompute a centre and a "
-    "radius at every visit.", [
-        ("centre", F, (3,), "bounding sphere of the lights below: contains their box"),
-        ("radius", F),
-        ("w", F, (3,), "normal cone axis: every light's normal is within theta_o of w"),
-        ("phi", F, (), "emitted power (luminance) of the lights below"),
+    "manylights.lights.tree), 32 bytes; siblings are adjacent, so the two children the descent "
+    "evaluates together are one read. The box is quantised in the tree's frame (tree_frame: "
+    "origin + q * step, rounded outward: it contains the lights below); the normal cone's axis "
+    "is a 16-bit signed-normalised vector and its half-angle is widened by that rounding.", [
+        ("lo", "<u2", (3,), "box, lower corner: tree_frame origin + lo * step"),
+        ("hi", "<u2", (3,), "box, upper corner"),
+        ("w", "<i2", (3,), "normal cone axis times 32767: every light's normal is within "
+                           "theta_o of it"),
+        ("phi", "<u2", (), "emitted power (luminance) of the lights below: the upper 16 bits "
+                           "of a positive float32"),
         ("cos_theta_o", F),
         ("sin_theta_o", F),
-        ("child", I, (), "interior: first child (the second is child + 1); leaf: light index"),
-        ("is_leaf", I),
+        ("child", I, (), "> 0: interior, first child (the second is child + 1); <= 0: leaf, "
+                         "light index -child - 1 (-1 for none)"),
     ])
 
 LIGHT_DTYPE = LIGHT.dtype

@@ -34,8 +34,8 @@ def random_lights(n, seed=0):
 def test_cut_partitions_the_lights(n):
     tree = build_light_tree(random_lights(n, seed=n))
     lay = learned.build_layout(tree, [-5, -5, -5], [5, 5, 5], cells=64)
-    nodes = tree.nodes
-    depths = learned.node_depths(nodes)
+    is_leaf, child = tree.is_leaf, tree.child
+    depths = learned.node_depths(tree)
     assert 1 <= lay.num_groups <= learned.MAX_GROUPS
     assert lay.num_nodes <= LEARNED_NODES
     # The table's nodes are the first ones, those down to the cut.
@@ -46,8 +46,8 @@ def test_cut_partitions_the_lights(n):
     assert np.all(lay.light_group[in_tree] >= 0) and np.all(lay.light_group[~in_tree] == -1)
     for light in np.flatnonzero(in_tree)[:200]:
         x, d = 0, 0
-        while not nodes["is_leaf"][x] and d < lay.cut_depth:
-            x = int(nodes["child"][x]) + int((int(tree.trails[light]) >> d) & 1)
+        while not is_leaf[x] and d < lay.cut_depth:
+            x = int(child[x]) + int((int(tree.trails[light]) >> d) & 1)
             d += 1
         assert lay.group_node[lay.light_group[light]] == x
     # node_groups: the root has every group, a group node itself only, and an interior
@@ -56,8 +56,8 @@ def test_cut_partitions_the_lights(n):
     for g, x in enumerate(lay.group_node):
         assert lay.node_groups[x].sum() == 1 and lay.node_groups[x, g]
     for x in range(lay.num_nodes):
-        if not nodes["is_leaf"][x] and depths[x] < lay.cut_depth:
-            c = int(nodes["child"][x])
+        if not is_leaf[x] and depths[x] < lay.cut_depth:
+            c = int(child[x])
             assert np.array_equal(lay.node_groups[x], lay.node_groups[c] | lay.node_groups[c + 1])
 
 

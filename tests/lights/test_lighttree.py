@@ -15,8 +15,9 @@ import manylights.lights.tree as lighttree
 from manylights.analysis.stats import chi2_test, sidak_alpha
 from manylights.renderer.records import LIGHT_TREE_NODE_DTYPE, light_power, light_records
 from manylights.renderer.program import COMMON_HEAD
-from manylights.lights.tree import (DEPTH_LIMIT, NOT_IN_TREE, bounding_spheres, build_light_tree,
-                                  light_bounds, node_importance)
+from manylights.lights.tree import (DEPTH_LIMIT, NOT_IN_TREE, build_light_tree, light_bounds,
+                                    node_importance)
+from manylights.lights.tree_nodes import decoded, pack_nodes, tree_frame
 from manylights.scene.model import LIGHT_PARALLELOGRAM, LIGHT_POINT, LIGHT_TRIANGLE, Lights
 
 from clprograms import build_test_program
@@ -86,37 +87,35 @@ def angle_between(a, b):
 
 
 def leaves_of(tree):
-    nodes = tree.nodes
-    leaf = np.flatnonzero(nodes["is_leaf"] == 1)
-    return leaf, nodes["child"][leaf]
+    leaf = np.flatnonzero(tree.is_leaf)
+    return leaf, tree.child[leaf]
 
 
 def walk_trails(tree, lights_idx):
     """Node reached by following each light's trail from the root; -1 if it leaves the tree."""
-    nodes = tree.nodes
+    is_leaf, child = tree.is_leaf, tree.child
     node = np.zeros(len(lights_idx), np.int64)
     trail = tree.trails[lights_idx]
     for d in range(DEPTH_LIMIT + 1):
-        interior = nodes["is_leaf"][node] == 0
+        interior = ~is_leaf[node]
         if not interior.any():
             break
         bit = ((trail >> np.uint64(d)) & np.uint64(1)).astype(np.int64)
-        node = np.where(interior, nodes["child"][node] + bit, node)
-    return np.where(nodes["is_leaf"][node] == 1, node, -1)
+        node = np.where(interior, child[node] + bit, node)
+    return np.where(is_leaf[node], node, -1)
 
 
 def parents(tree):
-    nodes = tree.nodes
     par = np.full(tree.num_nodes, -1, np.int64)
-    inner = np.flatnonzero(nodes["is_leaf"] == 0)
-    par[nodes["child"][inner]] = inner
-    par[nodes["child"][inner] + 1] = inner
+    inner = np.flatnonzero(~tree.is_leaf)
+    par[tree.child[inner]] = inner
+    par[tree.child[inner] + 1] = inner
     return par
 
 
 def check_tree(lights, tree):
-    nodes = tree.nodes
-    assert nodes.dtype == LIGHT_TREE_NODE_DTYPE
+    assert tree.nodes.dtype == LIGHT_TREE_NODE_DTYPE and LIGHT_TREE_NODE_DTYPE.itemsize == 32
+    nodes = tree.decoded()
     assert tree.trails.dtype == np.uint64 and tree.trails.shape == (len(lights),)
     assert tree.depth <= DEPTH_LIMIT
     power = light_power(lights) if len(lights) else np.zeros(0)
@@ -124,8 +123,7 @@ def check_tree(lights, tree):
     np.testing.assert_array_equal(tree.in_tree, in_tree)
     assert np.all(tree.trails[~in_tree] == NOT_IN_TREE)
     if not in_tree.any():
-        assert tree.num_nodes == 1 and nodes["is_leaf"][0] == 1 and nodes["child"][0] == -1
-        assert nodes["phi"][0] == 0
+        assert tree.num_nodes == 1 and nodes["is_leaf"][0] and nodes["child"][0] == -1
         return
     ids = np.flatnonzero(in_tree)
     M = ids.size
@@ -147,51 +145,48 @@ def check_tree(lights, tree):
     assert np.all(tree.trails[ids] >> np.uint64(63) == 0)
     assert np.all(tree.trails[ids] >> depth_of[reached].astype(np.uint64) == 0)
 
-    # Interior: phi is the float64 sum of the children's (before the cast), stored phi is the
-    # float32 of it.
-    inner = np.flatnonzero(nodes["is_leaf"] == 0)
+    # Interior: phi is the float64 sum of the children's (before the cast), stored phi is its
+    # float32's upper half (8 bits of mantissa: within 2^-8).
+    inner = np.flatnonzero(~nodes["is_leaf"])
     a = nodes["child"][inner].astype(np.int64)
     phi = tree.phi64
     np.testing.assert_array_equal(phi[inner], phi[a] + phi[a + 1])
     np.testing.assert_allclose(phi[leaf], power[light_of_leaf], rtol=1e-15)
-    np.testing.assert_allclose(nodes["phi"], phi, rtol=1e-7)
+    np.testing.assert_allclose(nodes["phi"], phi, rtol=2.0**-8)
     assert np.all(nodes["phi"] > 0)
-    # Leaf cones are the light's normal (area) or the whole sphere (point); sin_theta_o is
-    # the sine of the stored cos_theta_o.
+    # Leaf cones are the light's normal, exactly where it is axis-aligned (area), or the whole
+    # sphere (point); sin_theta_o is the sine of the stored cos_theta_o.
     lt = lights.type[light_of_leaf]
     area = lt != LIGHT_POINT
-    np.testing.assert_array_equal(nodes["cos_theta_o"][leaf[area]], 1.0)
-    np.testing.assert_array_equal(nodes["w"][leaf[area]],
-                                  lights.normal[light_of_leaf[area]].astype(np.float32))
+    normal32 = lights.normal[light_of_leaf].astype(np.float32)
+    aligned = area & (np.count_nonzero(normal32 == 0, axis=1) == 2)
+    np.testing.assert_array_equal(nodes["cos_theta_o"][leaf[aligned]], 1.0)
     np.testing.assert_array_equal(nodes["cos_theta_o"][leaf[~area]], -1.0)
     cos_o = nodes["cos_theta_o"].astype(np.float64)
     np.testing.assert_allclose(nodes["sin_theta_o"], np.sqrt(1 - cos_o**2), rtol=1e-6, atol=1e-7)
+    assert np.all(np.linalg.norm(nodes["w"].astype(np.float64), axis=1) <= 1 + 1e-7)
 
-    # Every node's sphere contains the vertices (from the float32 records) of all the lights
-    # below it: the leaf's, then its ancestors' by walking up (the spheres are not nested).
+    # Every node's box contains the vertices (from the float32 records) of all the lights
+    # below it: the leaf's, then its ancestors' by walking up.
     sel = np.arange(M) if M <= 300 else np.linspace(0, M - 1, 300).astype(np.int64)
     verts = [np.array(vertices(lights, light_of_leaf[k])) for k in sel]
     node = leaf[sel]
     while True:
-        c = nodes["centre"][node].astype(np.float64)
-        r = nodes["radius"][node].astype(np.float64)
+        lo = nodes["lo"][node].astype(np.float64)
+        hi = nodes["hi"][node].astype(np.float64)
         for j, v in enumerate(verts):
-            assert np.all(np.linalg.norm(v - c[j], axis=1) <= r[j]), f"light outside node {node[j]}"
+            assert np.all((v >= lo[j]) & (v <= hi[j])), f"light outside node {node[j]}"
         up = par[node]
         if not (up >= 0).any():
             break
         node = np.where(up >= 0, up, node)
 
-    # Every node's cone contains the normals of all the lights below it (ancestors by walking
-    # up from each leaf), to float32 rounding of w and cos_theta_o.
+    # Every node's cone contains the normals of all the lights below it (the leaf and its
+    # ancestors by walking up from each leaf), to float32 rounding of cos_theta_o.
     normal = lights.normal[light_of_leaf]
     node = leaf.copy()
-    while True:
-        up = par[node]
-        live = up >= 0
-        if not live.any():
-            break
-        node = np.where(live, up, node)
+    live = np.ones(node.size, bool)
+    while live.any():
         w = nodes["w"][node].astype(np.float64)
         cos_o = nodes["cos_theta_o"][node].astype(np.float64)
         full = cos_o <= -1.0
@@ -199,6 +194,9 @@ def check_tree(lights, tree):
         ang = angle_between(w[area].T, normal[area].T)
         theta = np.arccos(np.clip(cos_o[area], -1, 1))
         assert np.all(full[area] | (ang <= theta + 1e-6))
+        up = par[node]
+        live = up >= 0
+        node = np.where(live, up, node)
 
 
 def test_random_lights_invariants():
@@ -215,7 +213,7 @@ def test_empty_one_and_zero_power():
     one = random_lights(rng, 1, p_point=0.0)
     t = build_light_tree(one)
     check_tree(one, t)
-    assert t.num_nodes == 1 and t.nodes["is_leaf"][0] == 1 and t.nodes["child"][0] == 0
+    assert t.num_nodes == 1 and t.is_leaf[0] and t.child[0] == 0
     assert t.trails[0] == 0 and t.depth == 0
     zero = random_lights(rng, 5, zero=5)
     t = build_light_tree(zero)
@@ -224,7 +222,7 @@ def test_empty_one_and_zero_power():
     mixed = random_lights(rng, 6, zero=5)
     t = build_light_tree(mixed)
     check_tree(mixed, t)
-    assert t.num_nodes == 1 and t.nodes["child"][0] == 5
+    assert t.num_nodes == 1 and t.child[0] == 5
     two = random_lights(rng, 2)
     check_tree(two, build_light_tree(two))
 
@@ -373,7 +371,8 @@ def test_split_matches_reference(kind):
 
 KERNEL = """
 inline Scene tree_scene(global const Light *lights, int num_lights,
-                        global const LightTreeNode *tree, global const ulong *trails)
+                        global const LightTreeNode *tree, global const float *frame,
+                        global const ulong *trails)
 {
     Scene s;
     s.tri_packets = 0;
@@ -384,6 +383,7 @@ inline Scene tree_scene(global const Light *lights, int num_lights,
     s.lights = lights;
     s.alias = 0;
     s.tree = tree;
+    s.tree_frame = frame;
     s.tree_trails = trails;
     s.cdf = 0;
     s.num_triangles = 0;
@@ -403,14 +403,15 @@ inline ShadingPoint tree_point(global const float *points, int k)
 }
 
 kernel void tree_sample(global const Light *lights, int num_lights,
-                        global const LightTreeNode *tree, global const ulong *trails,
+                        global const LightTreeNode *tree, global const float *frame,
+                        global const ulong *trails,
                         global const float *points, uint items_per_point, uint per_item,
                         uint seed, global int *chosen, global float *pmf)
 {
     uint g = get_global_id(0);
     int k = g / items_per_point;
     uint j = g % items_per_point;
-    Scene s = tree_scene(lights, num_lights, tree, trails);
+    Scene s = tree_scene(lights, num_lights, tree, frame, trails);
     ShadingPoint sp = tree_point(points, k);
     for (uint i = 0; i < per_item; ++i) {
         Rng r = rng_init(seed, 7u, (uint)k, j * per_item + i);
@@ -421,21 +422,25 @@ kernel void tree_sample(global const Light *lights, int num_lights,
 }
 
 kernel void tree_pmf(global const Light *lights, int num_lights,
-                     global const LightTreeNode *tree, global const ulong *trails,
+                     global const LightTreeNode *tree, global const float *frame,
+                     global const ulong *trails,
                      global const float *points, global float *pmf)
 {
     int k = get_global_id(0), l = get_global_id(1);
-    Scene s = tree_scene(lights, num_lights, tree, trails);
+    Scene s = tree_scene(lights, num_lights, tree, frame, trails);
     ShadingPoint sp = tree_point(points, k);
     pmf[k * num_lights + l] = light_sampler_pmf(&s, &sp, l);
 }
 
-kernel void tree_importance(global const LightTreeNode *tree, int num_nodes,
-                            global const float *points, global float *out)
+kernel void tree_importance(global const LightTreeNode *tree, global const float *frame,
+                            int num_nodes, global const float *points, global float *out)
 {
     int k = get_global_id(0), i = get_global_id(1);
     ShadingPoint sp = tree_point(points, k);
-    out[k * num_nodes + i] = light_bounds_importance(tree, i, sp.p, sp.n);
+    Scene s;
+    s.tree_frame = frame;
+    TreeFrame f = tree_frame(&s);
+    out[k * num_nodes + i] = light_bounds_importance(tree, &f, i, sp.p, sp.n);
 }
 """
 DEFINES = ("ESTIMATOR_TREE", "ESTIMATOR_SELECTS_ONE", "HAVE_LIGHT_PARALLELOGRAM",
@@ -453,8 +458,10 @@ class TreeDevice:
         mf = cl.mem_flags
         ro = mf.READ_ONLY | mf.COPY_HOST_PTR
         trails = self.tree.trails if self.n else np.zeros(1, np.uint64)
+        self.frame = cl.Buffer(ctx, ro, hostbuf=self.tree.frame)
         self.bufs = [cl.Buffer(ctx, ro, hostbuf=light_records(lights)), np.int32(self.n),
-                     cl.Buffer(ctx, ro, hostbuf=self.tree.nodes), cl.Buffer(ctx, ro, hostbuf=trails)]
+                     cl.Buffer(ctx, ro, hostbuf=self.tree.nodes), self.frame,
+                     cl.Buffer(ctx, ro, hostbuf=trails)]
 
     def _points(self, p, n):
         pts = np.ascontiguousarray(np.concatenate([p, n], 1), np.float32).reshape(-1)
@@ -482,13 +489,17 @@ class TreeDevice:
             cl.enqueue_copy(self.queue, out, b)
         return out
 
-    def importance(self, p, n, nodes=None):
+    def importance(self, p, n, nodes=None, frame=None):
         nodes = self.tree.nodes if nodes is None else nodes
         mf = cl.mem_flags
         nb = cl.Buffer(self.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=nodes)
+        fb = self.frame if frame is None else cl.Buffer(self.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR,
+                                                        hostbuf=np.asarray(frame, np.float32))
         out, b = self._out((len(p), len(nodes)), np.float32)
-        self.prg.tree_importance(self.queue, (len(p), len(nodes)), None, nb, np.int32(len(nodes)),
-                                 self._points(p, n), b)
+        if not hasattr(self, "_importance"):
+            self._importance = cl.Kernel(self.prg, "tree_importance")
+        self._importance(self.queue, (len(p), len(nodes)), None, nb, fb,
+                                 np.int32(len(nodes)), self._points(p, n), b)
         cl.enqueue_copy(self.queue, out, b)
         return out
 
@@ -500,9 +511,8 @@ def dead_ends(tree, imp):
     tree.cl's: a choice at even depth weighs each child by the sum of its children's
     importances (its own if it is a leaf), one at odd depth by the child's importance.
     imp: (P, K) node importances."""
-    nodes = tree.nodes
-    leaf = nodes["is_leaf"] == 1
-    kids = nodes["child"].astype(np.int64)
+    leaf = tree.is_leaf
+    kids = tree.child
     reach = np.zeros(imp.shape, bool)
     reach[:, 0] = (not leaf[0]) & (imp[:, 0] > 0)
     depth = np.zeros(tree.num_nodes, np.int64)
@@ -603,35 +613,45 @@ def test_sampler_against_pmf(ctx_factory, name):
         assert not dead.any()
 
 
+def random_nodes(rng, k):
+    """k device nodes of random boxes, cones and powers, and their frame."""
+    c = rng.uniform(-2, 2, (k, 3))
+    h = rng.uniform(0, 1, (k, 3)) * (rng.random((k, 1)) < 0.9)
+    lo, hi = (c - h).astype(np.float32), (c + h).astype(np.float32)
+    frame = tree_frame(lo.min(axis=0), hi.max(axis=0))
+    w = rng.normal(size=(k, 3))
+    w /= np.linalg.norm(w, axis=1, keepdims=True)
+    theta = np.where(rng.random(k) < 0.2, math.pi, rng.uniform(0, math.pi, k))
+    theta[rng.random(k) < 0.2] = 0.0
+    nodes = pack_nodes(lo, hi, w, theta, 10 ** rng.uniform(-2, 3, k), np.arange(k) + 1,
+                       np.zeros(k, bool), frame)
+    return nodes, frame
+
+
 def test_importance_matches_reference(ctx_factory, scene):
+    """The device's importance against the float64 reference, on the tree's own nodes and on
+    random ones (boxes, cones, powers) at random points: equal to float32 error where both are
+    positive, and culled by one alone only at a threshold."""
     lights, _, _ = scene
     rng = np.random.default_rng(7)
     dev = TreeDevice(ctx_factory(), lights)
-    # The tree's own nodes and random nodes (boxes, cones, powers) at random points.
-    k = 400
-    nodes = np.zeros(k, LIGHT_TREE_NODE_DTYPE)
-    c = rng.uniform(-2, 2, (k, 3))
-    h = rng.uniform(0, 1, (k, 3)) * (rng.random((k, 1)) < 0.9)
-    nodes["centre"], nodes["radius"] = bounding_spheres(c - h, c + h)
-    w = rng.normal(size=(k, 3))
-    nodes["w"] = w / np.linalg.norm(w, axis=1, keepdims=True)
-    nodes["cos_theta_o"] = np.where(rng.random(k) < 0.2, -1.0, np.cos(rng.uniform(0, math.pi, k)))
-    nodes["sin_theta_o"] = np.sqrt(1 - nodes["cos_theta_o"].astype(np.float64) ** 2)
-    nodes["phi"] = 10 ** rng.uniform(-2, 3, k)
-    nodes = np.concatenate([dev.tree.nodes, nodes])
     p, n = random_points(rng, 64, spread=3.0)
-    got = dev.importance(p, n, nodes).astype(np.float64)
-    ref = node_importance(nodes, p.astype(np.float32), n.astype(np.float32))
-    scale = nodes["phi"].astype(np.float64) / np.maximum(
-        np.einsum("pki,pki->pk", *(2 * [p[:, None] - nodes["centre"]])), nodes["radius"])
-    both = (got > 0) & (ref > 0)
-    assert both.mean() > 0.2
-    np.testing.assert_array_less(np.abs(got - ref)[both], (1e-4 * scale + 1e-5 * ref)[both])
-    # Where one culls and the other does not, the reference must be at its thresholds: its
-    # value is then tiny against the node's scale.
-    differ = (got > 0) != (ref > 0)
-    assert differ.mean() < 1e-3
-    np.testing.assert_array_less(np.maximum(got, ref)[differ], 1e-3 * scale[differ])
+    for nodes, frame in ((dev.tree.nodes, dev.tree.frame), random_nodes(rng, 400)):
+        got = dev.importance(p, n, nodes, frame).astype(np.float64)
+        dec = decoded(nodes, frame)
+        ref = node_importance(dec, p.astype(np.float32), n.astype(np.float32), float(frame[7]))
+        lo, hi = dec["lo"].astype(np.float64), dec["hi"].astype(np.float64)
+        v = p[:, None] - 0.5 * (lo + hi)
+        scale = dec["phi"].astype(np.float64) / np.maximum(
+            np.einsum("pki,pki->pk", v, v), 0.5 * np.linalg.norm(hi - lo, axis=-1))
+        both = (got > 0) & (ref > 0)
+        assert both.mean() > 0.2
+        np.testing.assert_array_less(np.abs(got - ref)[both], (1e-4 * scale + 1e-5 * ref)[both])
+        # Where one culls and the other does not, the reference must be at its thresholds: its
+        # value is then tiny against the node's scale.
+        differ = (got > 0) != (ref > 0)
+        assert differ.mean() < 1e-3
+        np.testing.assert_array_less(np.maximum(got, ref)[differ], 1e-3 * scale[differ])
 
 
 @pytest.mark.parametrize("offset", [0.0, 1000.0])
