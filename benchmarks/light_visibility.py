@@ -58,7 +58,9 @@ from manylights.scene.model import LIGHT_PARALLELOGRAM, LIGHT_POINT, LIGHT_TRIAN
 
 SCENES = {"rooms-1k": ROOT / "scenes" / "rooms-1k.xml",
           "rooms-10k": ROOT / "scenes" / "rooms-10k.xml",
-          "many-1000": ROOT / "scenes" / "many-1000.xml"}
+          "many-1000": ROOT / "scenes" / "many-1000.xml",
+          "wall-lights-1k": ROOT / "scenes" / "wall-lights-1k.xml",
+          "cornell-36": ROOT / "scenes" / "cornell-36.xml"}
 DEFAULT_ESTIMATORS = ("uniform", "power", "tree")
 CLASSES = ("cannot", "occluded", "visible")
 MAX_RAYS = 1 << 21            # shadow rays per batch (32 bytes each)

@@ -31,9 +31,9 @@
  * then the one realised (to 1/r, r the bits left), and a child that can contribute is never
  * made impossible by rounding. */
 
-/* TREE_MAX_DEPTH, TREE_COS_THETA_E, TREE_SIN_SLACK and TREE_IMPORTANCE_MAX come from
- * manylights.constants (the generated header), shared with the host's reference
- * (manylights.lights.tree.node_importance).
+/* TREE_MAX_DEPTH, TREE_COS_THETA_E, TREE_SIN_SLACK, TREE_PLANE_SLACK and TREE_IMPORTANCE_MAX
+ * come from manylights.constants (the generated header), shared with the host's reference
+ * (manylights.lights.tree_reference.node_importance).
  *
  * The importance arithmetic is compiled without contraction into fused multiply-adds
  * (FP_CONTRACT OFF in each function below), so that it rounds the same wherever it is
@@ -45,10 +45,10 @@
  * sines and cosines, the sign tests at exactly pi/2) errs by ~1e-6 rad; 1e-4 covers that with
  * a wide margin, at the price of keeping a negligible sliver exact bounds would cull. (pbrt
  * relies on cos(pi/2) in float being -4e-8 instead, which covers only the exactly-grazing
- * case.) The errors that grow with the coordinates' magnitude are the host's: each node's
- * sphere (centre rounded to float32, radius rounded up from float64 and widened by a few ulps
- * of the node's largest coordinate, lighttree.bounding_spheres) contains its box exactly, so
- * on the device only p - centre rounds, relatively to the distance. */
+ * case.) The errors that grow with the coordinates' magnitude are covered where they arise:
+ * the host checks that each node's decoded box contains its lights (manylights.lights.
+ * tree_nodes), the sphere around it is widened by 4 ulps of its largest coordinate
+ * (tree_bounds4), and the box tests' slack is relative to the coordinates' magnitude. */
 
 typedef struct {
     float q;     /* probability of the child `small`, quantised: exactly what fixed_choose uses */

@@ -2,35 +2,34 @@
 2018, "Importance Sampling of Many Lights with Adaptive Tree Splitting"; the facts and
 formulas of pbrt-v4's BVHLightSampler and LightBounds). cl/lights/tree_descent.cl walks it.
 
-Layout (records.LIGHT_TREE_NODE, the device's LightTreeNode, 48 bytes a node):
+Layout (records.LIGHT_TREE_NODE, the device's LightTreeNode, 32 bytes a node; the encoding
+is manylights.lights.tree_nodes'):
 
-- node 0 is the root; an interior node has ``is_leaf = 0`` and children ``child`` and
-  ``child + 1`` (siblings are adjacent: the device reads and evaluates them together); a leaf
-  has ``is_leaf = 1`` and ``child`` = the index of its one light in `Lights`;
-- every node bounds the lights below it: a sphere (``centre``, ``radius``: the bounding
-  sphere of their box, see bounding_spheres), their power ``phi`` (luminance,
-  buffers.light_power) and a normal cone (axis ``w``, ``cos_theta_o`` and ``sin_theta_o``:
-  every light's normal lies within theta_o of w) with the emission spread theta_e = pi/2
-  beyond it, the same for every node (manylights.constants.TREE_COS_THETA_E: one-sided
-  diffuse area lights and point lights both emit over a hemisphere around each direction of
-  their cone; a point light's cone is the whole sphere, cos_theta_o = -1);
+- node 0 is the root; an interior node names its children ``child`` and ``child + 1``
+  (siblings are adjacent: the device reads and evaluates them together); a leaf holds one
+  light (``child = -light - 1``);
+- every node bounds the lights below it: a box (quantised in the tree's frame, containing
+  their float32 box; the device computes its bounding sphere), their power ``phi``
+  (luminance, records.light_power) and a normal cone (axis ``w``, ``cos_theta_o`` and
+  ``sin_theta_o``: every light's normal lies within theta_o of w) with the emission spread
+  theta_e = pi/2 beyond it, the same for every node (manylights.constants.TREE_COS_THETA_E:
+  one-sided diffuse area lights and point lights both emit over a hemisphere around each
+  direction of their cone; a point light's cone is the whole sphere, cos_theta_o = -1);
 - ``trails[l]`` holds the path from the root to light l's leaf: bit d is 1 where the path
   takes the second child at depth d. The depth is at most 63 (DEPTH_LIMIT), so bit 63 of a
   real trail is always 0; lights of zero (or non-finite) power are left out of the tree, since
   they cannot contribute, and get the sentinel NOT_IN_TREE (all 64 bits set), which the
   device recognises by bit 63 (their pmf is 0);
-- with no light of positive power (N = 0 included) the tree is one dummy leaf with
-  ``child = -1`` (NO_LIGHT) and phi 0, which the device never samples.
+- with no light of positive power (N = 0 included) the tree is one dummy leaf of light -1
+  (NO_LIGHT), which the device never samples.
 
 Precision: powers and cones are aggregated in float64, bottom-up (a parent's phi is the
 float64 sum of its children's, `LightTree.phi64`; its cone pbrt's DirectionCone Union of
-theirs), then stored as float32: cos_theta_o rounded down (a wider cone), phi kept in
-[FLT_MIN, FLT_MAX] so that no node of the tree has power 0 or infinity. Boxes are rounded
-outward (np.nextafter) to float32 at the leaves and united in float32, which is exact and the
-same as rounding the float64 union outward; each box's sphere contains it exactly (float32
-centre, radius rounded up from float64). Light geometry is taken from the float32 values
-the device holds (buffers.light_records): leaf boxes contain the device's light and leaf
-normals are its normal bit for bit.
+theirs), then stored: cos_theta_o rounded down (a wider cone), phi kept positive and finite.
+Boxes are rounded outward (np.nextafter) to float32 at the leaves and united in float32,
+which is exact and the same as rounding the float64 union outward; their quantisation rounds
+outward again. Light geometry is taken from the float32 values the device holds
+(records.light_records): leaf boxes contain the device's light.
 
 Builder: top down, *level by level*, vectorised with numpy as manylights.accel.bvh (every node of a
 level at once; the Python loops are over levels, axes and chunks of nodes, never over lights
@@ -321,8 +320,7 @@ def build_light_tree(lights: Lights, buckets: int = BUCKETS) -> LightTree:
     trails[idx[pos]] = node_trail[lf]
     del node_trail
     # Boxes in float32 rounded outward at the leaves; a union of those is exact, and equal to
-    # rounding the float64 union outward (rounding is monotone). The device gets each box's
-    # bounding sphere.
+    # rounding the float64 union outward (rounding is monotone).
     # (Each per-light array is freed once moved to the leaves: memory.)
     bmin = np.empty((num_nodes, 3), np.float32)
     bmin[lf] = lo[:, pos].T

@@ -654,6 +654,77 @@ def test_importance_matches_reference(ctx_factory, scene):
         np.testing.assert_array_less(np.maximum(got, ref)[differ], 1e-3 * scale[differ])
 
 
+def wall_lights():
+    """A 2 x 2 x 2 room with 8 x 8 small lights 1 mm in front of each of its walls and its
+    ceiling, facing in, and points on every wall, the floor and the ceiling, facing in (some
+    tilted): from a wall, that wall's lights are behind their emitting side and the lights of
+    the wall or ceiling behind the point's plane cannot contribute either."""
+    rng = np.random.default_rng(31)
+    u = np.linspace(-0.8, 0.8, 8)
+    a, b = (g.ravel() for g in np.meshgrid(u, u, indexing="ij"))
+    s, off = 0.04, 1e-3
+    one, zero = np.ones(64), np.zeros(64)
+    rows = []   # (centre, e1, e2) per wall, cross(e1, e2) facing into the room
+    for axis in range(3):
+        for sign in (-1.0, 1.0):
+            if axis == 1 and sign < 0:
+                continue                          # no lights on the floor
+            c = np.zeros((64, 3))
+            c[:, axis] = sign * (1 - off)
+            others = [k for k in range(3) if k != axis]
+            c[:, others[0]], c[:, others[1]] = a, b
+            e1 = np.zeros((64, 3))
+            e2 = np.zeros((64, 3))
+            e1[:, others[0]] = s
+            e2[:, others[1]] = s
+            if np.dot(np.cross(e1[0], e2[0]), c[0]) > 0:     # make it face the room's centre
+                e1, e2 = e2, e1
+            rows.append((c - 0.5 * (e1 + e2), e1, e2))
+    p = np.concatenate([r[0] for r in rows])
+    e1 = np.concatenate([r[1] for r in rows])
+    e2 = np.concatenate([r[2] for r in rows])
+    m = len(p)
+    lights = Lights(np.full(m, LIGHT_PARALLELOGRAM, np.int32), p, e1, e2,
+                    10 ** rng.uniform(0, 2, (m, 1)) * np.ones((1, 3)))
+    pts, nrm = [], []
+    for axis in range(3):
+        for sign in (-1.0, 1.0):
+            for _ in range(6):
+                x = rng.uniform(-0.9, 0.9, 3)
+                x[axis] = sign
+                n = np.zeros(3)
+                n[axis] = -sign
+                n += 0.3 * rng.normal(size=3) * (rng.random() < 0.5)
+                n[axis] = -sign * abs(n[axis])
+                pts.append(x), nrm.append(n / np.linalg.norm(n))
+    return lights, np.array(pts), np.array(nrm)
+
+
+def test_box_tests_cull_what_cannot_contribute(ctx_factory):
+    """The tree's box tests: at points on the walls of a room lined with lights, facing in as a
+    render's points there do, no mass goes to the lights that cannot contribute (those on the
+    point's own wall, 1 mm in front of it and facing away, and those behind its tangent
+    plane), and every light that can keeps a positive pmf. (Bounding spheres alone put about
+    a quarter of the mass there.) At tilted points the only mass on them is through the
+    descent's dead ends (dead_ends: both children culled below a node the sphere admits), and
+    little of it."""
+    lights, p, n = wall_lights()
+    dev = TreeDevice(ctx_factory(), lights)
+    pmf = dev.pmfs(p, n).astype(np.float64)
+    dead = dead_ends(dev.tree, dev.importance(p, n))
+    tilted = np.count_nonzero(np.abs(n) > 1e-12, axis=1) > 1
+    assert 0.3 < tilted.mean() < 0.7
+    wasted = np.zeros(len(p))
+    for k in range(len(p)):
+        can = can_contribute(lights, p[k], n[k])
+        assert can.any() and np.all(pmf[k][can] > 0)
+        assert abs(pmf[k].sum() - 1) < 1e-5
+        wasted[k] = pmf[k][~can].sum()
+    assert np.all(wasted[~tilted] == 0.0), wasted[~tilted].max()
+    assert np.all(dead[wasted > 0])
+    assert wasted.mean() < 0.05, wasted.mean()
+
+
 @pytest.mark.parametrize("offset", [0.0, 1000.0])
 def test_conservative_at_grazing_points(ctx_factory, offset):
     """Lights just above a point's horizon, and points just in front of an area light's plane,
