@@ -90,8 +90,8 @@ inline float tree_phi(ushort bits) { return as_float((uint)bits << 16); }
 
 /* The box's corners decoded exactly as the host's quantisation checked them (no fused
  * multiply-add: the host verified containment of these roundings), and the sphere around
- * it widened by 4 float32 ulps of its largest coordinate, so that it contains the box and
- * the points the device computes on its lights. */
+ * it widened by 4 float32 ulps of the lights' largest coordinate, so that it contains the
+ * box and the points the device computes on its lights. */
 inline TreeBounds4 tree_bounds4(global const LightTreeNode *tree, const TreeFrame *f, int4 i)
 {
     #pragma OPENCL FP_CONTRACT OFF
@@ -107,11 +107,9 @@ inline TreeBounds4 tree_bounds4(global const LightTreeNode *tree, const TreeFram
     t.cy = 0.5f * (t.ly + t.hy);
     t.cz = 0.5f * (t.lz + t.hz);
     float4 ex = 0.5f * (t.hx - t.lx), ey = 0.5f * (t.hy - t.ly), ez = 0.5f * (t.hz - t.lz);
-    float4 mag = fmax(fmax(fmax(fabs(t.lx), fabs(t.hx)), fmax(fabs(t.ly), fabs(t.hy))),
-                      fmax(fabs(t.lz), fabs(t.hz)));
     float4 e2 = ex * ex + ey * ey + ez * ez;
     t.r = (float4)(__builtin_sqrtf(e2.x), __builtin_sqrtf(e2.y), __builtin_sqrtf(e2.z),
-                   __builtin_sqrtf(e2.w)) * (1.0f + 0x1.0p-20f) + mag * 0x1.0p-21f;
+                   __builtin_sqrtf(e2.w)) * (1.0f + 0x1.0p-20f) + f->magnitude * 0x1.0p-21f;
     const float k = 1.0f / 32767.0f;
     t.wx = convert_float4((short4)(a->w[0], b->w[0], c->w[0], d->w[0])) * k;
     t.wy = convert_float4((short4)(a->w[1], b->w[1], c->w[1], d->w[1])) * k;
@@ -143,13 +141,6 @@ inline float4 tree_sin_sub_clamped(float4 sin_a, float4 cos_a, float4 sin_b, flo
     return select(sin_a * cos_b - cos_a * sin_b, (float4)(0.0f), cos_a > cos_b);
 }
 
-/* max over the box [lo, hi] of a (x - p) along one axis. */
-inline float4 tree_axis_max(float4 a, float4 lo, float4 hi, float p)
-{
-    #pragma OPENCL FP_CONTRACT OFF
-    return fmax(a * (lo - p), a * (hi - p));
-}
-
 /* pbrt-v4's LightBounds::Importance of four nodes at the shading point (p, n), for one-sided
  * Lambertian receivers: phi cos(theta') / d^2 times cos(max(0, theta_i - theta_b)), where
  * - d^2 is the squared distance to the sphere's centre, clamped below by its radius (as pbrt
@@ -166,9 +157,9 @@ inline float4 tree_axis_max(float4 a, float4 lo, float4 hi, float p)
  * a wall's plane reaches in front of it; from a point inside a sphere every direction is
  * admitted): importance 0 where the whole box is on or behind p's tangent plane
  * (max over the box of n.(x - p) <= 0), and where p is behind every light's emitting side
- * (max over the box of w.(p - x), plus the farthest corner's distance times sin theta_o,
- * <= 0: for every normal m within theta_o of w and every x in the box, m.(p - x) <= 0; exact
- * for one one-sided light). Each test culls only below -TREE_PLANE_SLACK times the
+ * (max over the box of w.(p - x), plus a bound on the distance to the box's farthest point
+ * times sin theta_o, <= 0: for every normal m within theta_o of w and every x in the box,
+ * m.(p - x) <= 0; exact for one one-sided light). Each test culls only below -TREE_PLANE_SLACK times the
  * coordinates' magnitude, far beyond float32 error.
  * Sines of the angles between vectors come from cross products, not sqrt(1 - cos^2), which
  * would err by ~3e-4 rad near 0 and pi. Each result is positive (at least FLT_MIN, at most
@@ -200,19 +191,14 @@ inline float4 tree_importance4(const TreeBounds4 *b, float3 p, float3 n, float m
     float4 sin_i = tree_sqrt4(tx * tx + ty * ty + tz * tz) * inv_d;
     float4 cos_ip = tree_cos_sub_clamped(sin_i, cos_i, sin_b, cos_b);
 
-    /* The box tests. */
+    /* The box tests; the farthest point of the box is at most d + r away. */
     float slack = TREE_PLANE_SLACK * fmax(fmax(fmax(fabs(p.x), fabs(p.y)), fabs(p.z)), magnitude);
-    float4 above = tree_axis_max((float4)(n.x), b->lx, b->hx, p.x)
-                 + tree_axis_max((float4)(n.y), b->ly, b->hy, p.y)
-                 + tree_axis_max((float4)(n.z), b->lz, b->hz, p.z);
-    float4 fx = fmax(fabs(b->lx - p.x), fabs(b->hx - p.x));
-    float4 fy = fmax(fabs(b->ly - p.y), fabs(b->hy - p.y));
-    float4 fz = fmax(fabs(b->lz - p.z), fabs(b->hz - p.z));
-    float4 front = tree_axis_max(-b->wx, b->lx, b->hx, p.x)     /* max over x of w.(p - x) */
-                 + tree_axis_max(-b->wy, b->ly, b->hy, p.y)
-                 + tree_axis_max(-b->wz, b->lz, b->hz, p.z);
-    float4 far = tree_sqrt4(fx * fx + fy * fy + fz * fz);
-    int4 behind = (b->cos_o >= 0.0f) & (front + far * b->sin_o <= -slack);
+    float4 lx = b->lx - p.x, ly = b->ly - p.y, lz = b->lz - p.z;  /* corners less p */
+    float4 hx = b->hx - p.x, hy = b->hy - p.y, hz = b->hz - p.z;
+    float4 above = fmax(n.x * lx, n.x * hx) + fmax(n.y * ly, n.y * hy) + fmax(n.z * lz, n.z * hz);
+    float4 front = fmax(-b->wx * lx, -b->wx * hx) + fmax(-b->wy * ly, -b->wy * hy)
+                 + fmax(-b->wz * lz, -b->wz * hz);           /* max over x of w.(p - x) */
+    int4 behind = (b->cos_o >= 0.0f) & (front + (d + b->r) * b->sin_o <= -slack);
 
     float4 importance = fmin(fmax(b->phi * cos_p / d2c * cos_ip, FLT_MIN), TREE_IMPORTANCE_MAX);
     return select((float4)(0.0f), importance,

@@ -22,8 +22,7 @@ def node_importance(nodes: np.ndarray, p, n, magnitude: float) -> np.ndarray:
     hi = nodes["hi"].astype(np.float64)
     centre = 0.5 * (lo + hi)
     ext = 0.5 * (hi - lo)
-    mag = np.maximum(np.abs(lo), np.abs(hi)).max(axis=-1)
-    r = np.linalg.norm(ext, axis=-1) * (1.0 + 2.0**-20) + mag * 2.0**-21
+    r = np.linalg.norm(ext, axis=-1) * (1.0 + 2.0**-20) + magnitude * 2.0**-21
     v = p - centre                                                # (P, K, 3)
     d2 = np.einsum("...i,...i->...", v, v)
     d2c = np.maximum(np.maximum(d2, r), _F32_MIN)
@@ -55,8 +54,7 @@ def node_importance(nodes: np.ndarray, p, n, magnitude: float) -> np.ndarray:
     dl, dh = lo - p, hi - p                                       # (P, K, 3)
     above = np.maximum(n * dl, n * dh).sum(axis=-1)
     front = np.maximum(-w * dl, -w * dh).sum(axis=-1)
-    far = np.linalg.norm(np.maximum(np.abs(dl), np.abs(dh)), axis=-1)
-    behind = (cos_o >= 0) & (front + far * sin_o <= -slack)
+    behind = (cos_o >= 0) & (front + (d + r) * sin_o <= -slack)
 
     imp = nodes["phi"].astype(np.float64) * cos_p / d2c * cos_ip
     imp = np.clip(imp, _F32_MIN, TREE_IMPORTANCE_MAX)
