@@ -2,8 +2,8 @@
  * multiplied by a factor its shading point's cell has learned: the share of the cell's
  * next-event samples below that node that brought light (manylights/lights/learned.py says
  * how the factors are made and why the estimator stays unbiased). Sample and pmf walk the
- * same weights. While the render learns (learned_trials is NULL once it has stopped), every
- * sample's outcome is counted for its cell and its light's group. Needs lights/tree_descent.cl
+ * same weights. While the render learns (learned_records is NULL once it has stopped), every
+ * sample's outcome is recorded for its cell and its light's group. Needs lights/tree_descent.cl
  * before it; lights/select_one.cl sends the shadow ray. */
 
 /* The cell of (p, n): grid coordinates and the normal's dominant signed axis, hashed. */
@@ -46,15 +46,24 @@ float light_sampler_pmf(const Scene *s, const ShadingPoint *sp, int light)
                     learned_num_factored(s));
 }
 
-/* One next-event sample's outcome (select_one.cl), counted for its cell and its light's
- * group while the render learns. */
-void light_sampler_outcome(const Scene *s, const ShadingPoint *sp, int light, float3 v)
+/* One next-event sample's outcome (select_one.cl), recorded while the render learns: the
+ * work-item's next slot of its learned_records gets (cell, group) and whether the light
+ * arrived, and its counter learned_outcomes says how many it has had. No shared counts, no
+ * atomics: the host adds the records up (manylights/lights/learner.py), in whatever order,
+ * into the same integers. Past its learned_capacity slots a work-item only counts; the host
+ * renders it again with room for all (learner.py). */
+void light_sampler_outcome(const Scene *s, const ShadingPoint *sp, int light, float3 v,
+                           Counters *counters)
 {
-    int group = s->learned_light_group[light];
-    if (!s->learned_trials || group < 0)
+    if (!s->learned_records)
         return;
-    size_t k = (size_t)learned_cell(s, sp->p, sp->n) * LEARNED_GROUPS + (size_t)group;
-    atomic_inc(s->learned_trials + k);
-    if (v.x > 0.0f || v.y > 0.0f || v.z > 0.0f)
-        atomic_inc(s->learned_hits + k);
+    int group = s->learned_light_group[light];
+    if (group < 0)
+        return;
+    uint k = counters->learned_outcomes++;
+    if (k >= s->learned_capacity)
+        return;
+    uint code = learned_cell(s, sp->p, sp->n) * (uint)LEARNED_GROUPS + (uint)group;
+    uint arrived = v.x > 0.0f || v.y > 0.0f || v.z > 0.0f ? 1u : 0u;
+    s->learned_records[k] = code << 1 | arrived;
 }

@@ -4,12 +4,14 @@ during the render from the shadow rays' outcomes (cl/lights/learned.cl samples w
 What is learned. Shading points are binned into cells of a hashed grid over position and the
 normal's dominant signed axis (the two faces of a wall fall in different cells). The lights
 are split into groups by a cut of the light tree (every node at depth `cut_depth`, and the
-leaves above it). For every (cell, group) the device counts the next-event samples whose
-light came from that group, and those that brought light (the light sample had a value and
-its shadow ray was free). From these counts the host estimates, for every node of the tree
-down to the cut, the share of samples below it that arrive, v = (hits + 4) / (trials + 4)
-(a prior of four arrivals; an untried node keeps 1), and stores it per cell as a byte: the factor k / 255 on that
-node's importance, k at least LEARNED_FACTOR_MIN.
+leaves above it). For every (cell, group) the next-event samples whose light came from that
+group are counted, and those that brought light (the light sample had a value and its
+shadow ray was free): each sample leaves a record and the host counts them
+(manylights.lights.learner, which also holds a render's state). From these counts the host
+estimates, for every node of the tree down to the cut, the share of samples below it that
+arrive, v = (hits + 4) / (trials + 4) (a prior of four arrivals; an untried node keeps 1),
+and stores it per cell as a byte: the factor k / 255 on that node's importance, k at least
+LEARNED_FACTOR_MIN.
 
 How it samples. Exactly as `tree`, with each node's importance down to the cut multiplied by
 its cell's factor: the descent spends fewer choices on the walls' other side and on lights
@@ -25,8 +27,7 @@ from integer counts, whose order of addition does not matter. So an image depend
 
 from __future__ import annotations
 
-import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -198,117 +199,9 @@ def layout_of(scene) -> LearnedLayout:
 
 def layout_buffers(lay: LearnedLayout) -> dict[str, np.ndarray]:
     """The learned structure's buffers (lights.structures.LEARNED): the groups and the grid,
-    and one-element placeholders for the tables and counts, which each render has its own of
-    (Learner)."""
+    and one-element placeholders for the tables and the records, which each render has its
+    own of (lights.learner.Learner)."""
     group = lay.light_group if len(lay.light_group) else np.full(1, -1, np.int32)
     return {"learned_light_group": group, "learned_grid": lay.grid,
-            **{k: np.zeros(1, a.dtype) for k, a in empty_state(1).items()}}
-
-
-def empty_state(cells: int = CELLS) -> dict[str, np.ndarray]:
-    """An untrained render's tables (every factor 1) and counts."""
-    return {"learned_table": np.full((cells, MAX_NODES), FACTOR_ONE, np.uint8),
-            "learned_trials": np.zeros((cells, MAX_GROUPS), np.uint32),
-            "learned_hits": np.zeros((cells, MAX_GROUPS), np.uint32)}
-
-
-@dataclass
-class Update:
-    at: int                 # the sample index from which the tables are used
-    trained_cells: int      # cells with at least one counted sample
-    seconds: float          # host time: reading the counts back, making and uploading tables
-
-
-@dataclass
-class Learner:
-    """One render's learned state on the device (a plain render's, or one region's of a
-    selective render): the tables in use and the counts its samples add to. `prepare(s)`
-    before a launch whose samples start at s makes the tables anew at each power of two, from
-    the samples before it (those the render has merged: passes come in sample order)."""
-    ctx: object
-    queue: object
-    layout: LearnedLayout
-    buffers: dict = field(default_factory=dict)
-    made_at: int = 0
-    updates: list = field(default_factory=list)
-
-    def __post_init__(self):
-        import pyopencl as cl
-        mf = cl.mem_flags
-        self.buffers = {k: cl.Buffer(self.ctx, mf.READ_WRITE | mf.COPY_HOST_PTR, hostbuf=a)
-                        for k, a in empty_state().items()}
-
-    @property
-    def nbytes(self) -> int:
-        return sum(b.size for b in self.buffers.values())
-
-    def counts(self) -> tuple[np.ndarray, np.ndarray]:
-        import pyopencl as cl
-        trials = np.empty((CELLS, MAX_GROUPS), np.uint32)
-        hits = np.empty((CELLS, MAX_GROUPS), np.uint32)
-        cl.enqueue_copy(self.queue, trials, self.buffers["learned_trials"])
-        cl.enqueue_copy(self.queue, hits, self.buffers["learned_hits"])
-        self.queue.finish()
-        return trials, hits
-
-    def learning(self, sample0: int) -> bool:
-        """Do samples from sample0 on still count (LEARNED_UNTIL)?"""
-        return sample0 < LEARNED_UNTIL
-
-    def launch_buffers(self, sample0: int) -> dict:
-        """The buffers of a launch whose samples start at sample0: the counts are NULL once
-        the render has stopped learning."""
-        if self.learning(sample0):
-            return self.buffers
-        return {**self.buffers, "learned_trials": None, "learned_hits": None}
-
-    def prepare(self, sample0: int) -> None:
-        import pyopencl as cl
-        at = 1 << (min(sample0, LEARNED_UNTIL).bit_length() - 1) if sample0 > 0 else 0
-        if at <= self.made_at:
-            return
-        t0 = time.perf_counter()
-        trials, hits = self.counts()
-        tables = make_tables(trials, hits, self.layout)
-        cl.enqueue_copy(self.queue, self.buffers["learned_table"], tables)
-        self.queue.finish()
-        self.made_at = at
-        self.updates.append(Update(at, int(np.count_nonzero(trials.any(axis=1))),
-                                   time.perf_counter() - t0))
-
-    def state(self) -> dict[str, np.ndarray]:
-        """The tables in use, the counts so far and the index the tables were made at: what
-        a resumed render needs to go on learning as the uninterrupted one did."""
-        import pyopencl as cl
-        table = np.empty((CELLS, MAX_NODES), np.uint8)
-        cl.enqueue_copy(self.queue, table, self.buffers["learned_table"])
-        trials, hits = self.counts()
-        return {"table": table, "trials": trials, "hits": hits,
-                "made_at": np.int64(self.made_at)}
-
-    def restore(self, state: dict) -> None:
-        """Go on from a state() of the same render."""
-        import pyopencl as cl
-        shapes = {"table": (CELLS, MAX_NODES), "trials": (CELLS, MAX_GROUPS),
-                  "hits": (CELLS, MAX_GROUPS)}
-        for k, shape in shapes.items():
-            a = np.asarray(state[k])
-            if a.shape != shape:
-                raise ValueError(f"learned state {k}: shape {a.shape}, expected {shape}")
-        cl.enqueue_copy(self.queue, self.buffers["learned_table"],
-                        np.ascontiguousarray(state["table"], np.uint8))
-        cl.enqueue_copy(self.queue, self.buffers["learned_trials"],
-                        np.ascontiguousarray(state["trials"], np.uint32))
-        cl.enqueue_copy(self.queue, self.buffers["learned_hits"],
-                        np.ascontiguousarray(state["hits"], np.uint32))
-        self.queue.finish()
-        self.made_at = int(state["made_at"])
-
-    def record(self) -> dict:
-        """For the run record: the updates, the memory and the host time they took."""
-        return {"learned_updates": [u.at for u in self.updates],
-                "learned_trained_cells": self.updates[-1].trained_cells if self.updates else 0,
-                "learned_update_seconds": sum(u.seconds for u in self.updates),
-                "learned_bytes": self.nbytes, "learned_cells": CELLS,
-                "learned_groups": self.layout.num_groups,
-                "learned_nodes": self.layout.num_nodes}
+            "learned_table": np.full((1, MAX_NODES), FACTOR_ONE, np.uint8),
+            "learned_records": np.zeros(1, np.uint32)}

@@ -19,6 +19,7 @@ from manylights.accel.wide_bvh import (TRIANGLE_PACKET, WIDE_BVH_NODE, build_emi
                                        estimated_nodes, estimated_slots)
 from manylights.lights.alias import build_alias_table
 from manylights.lights import learned
+from manylights.lights.learner import RECORD_BUDGET_BYTES
 from manylights.lights.tree import last_light_tree
 from manylights.renderer.layout import LightStructure, buffer
 from manylights.renderer.records import ALIAS_ENTRY, LIGHT_TREE_NODE, light_power
@@ -84,19 +85,21 @@ def _build_learned(scene, bvh):
 
 LEARNED = LightStructure(
     "learned", "learned: the light tree's groups and the grid of cells (manylights.lights."
-    "learned); the tables and sums are each render's own (Learner), placeholders here",
+    "learned); the tables and the records are each render's own (lights.learner.Learner), "
+    "placeholders here",
     buffers=(buffer("learned_light_group", "int", "per light: its group, -1 if not in the tree",
                     count=lambda t, n: max(n, 1)),
              buffer("learned_grid", "float", "origin x, y, z, 1 / cell size, the table's nodes",
                     count=lambda t, n: 8),
              buffer("learned_table", "uchar", "per cell: a factor on each node's importance",
                     count=lambda t, n: LEARNED_CELLS * LEARNED_NODES),
-             buffer("learned_trials", "uint", "per cell and group: samples counted",
-                    writable=True, count=lambda t, n: LEARNED_CELLS * LEARNED_GROUPS),
-             buffer("learned_hits", "uint", "per cell and group: samples that brought light",
-                    writable=True, count=lambda t, n: LEARNED_CELLS * LEARNED_GROUPS)),
+             buffer("learned_records", "uint", "while the render learns: this work-item's "
+                    "next-event outcomes, learned_capacity of them at most (NULL otherwise)",
+                    writable=True, per_item="learned_capacity",
+                    count=lambda t, n: RECORD_BUDGET_BYTES // 4)),
     build=_build_learned,
-    # The tables' making: the counts read back and their float64 sums over each node's groups.
+    # The tables' making: the counts (kept on the host) and their float64 sums over each
+    # node's groups.
     host_peak_bytes=lambda t, n: 40 * n + 40 * LEARNED_CELLS * LEARNED_GROUPS)
 
 

@@ -37,6 +37,8 @@ STRUCTURE_BUFFERS = tuple(p.name for s in LIGHT_STRUCTURES.values() for p in s.b
 # those named dropped_* count light samples dropped.
 COUNTERS = tuple(c.name for c in COUNTER_DECLS)
 DROPPED_COUNTERS = tuple(n for n in COUNTERS if n.startswith("dropped_"))
+# The counter that says how many records a work-item of a learning pass wrote.
+LEARNED_OUTCOMES = COUNTERS.index("learned_outcomes")
 
 
 @dataclass
@@ -265,16 +267,24 @@ class Renderer:
         if not (0 <= sample0 and sample0 + count <= 2**32 and 0 <= seed < 2**32):
             raise ManylightsError("seed and sample indices must fit in 32 bits")
 
-    def _launch(self, kernel, n, args):
-        """Enqueue kernel over n work-items, in chunks of max_items; its events."""
+    def _launch(self, kernel, n, args, recording=None, counters_buf=None):
+        """Enqueue kernel over n work-items, in chunks of max_items; its events. With a
+        learning pass's `recording` (lights.learner.Recording), chunks of at most its
+        per_launch items, whose records it counts after each (their numbers are in
+        counters_buf) before the next reuses its buffer."""
         import pyopencl as cl
+        step = self.max_items if recording is None else min(self.max_items,
+                                                            recording.per_launch)
         events = []
-        for item0 in range(0, n, self.max_items):
-            items = min(self.max_items, n - item0)
+        for item0 in range(0, n, step):
+            items = min(step, n - item0)
             kernel.set_args(*args(item0, items))
             global_size = ((items + LOCAL_SIZE - 1) // LOCAL_SIZE) * LOCAL_SIZE
             events.append(cl.enqueue_nd_range_kernel(self.queue, kernel, (global_size,),
                                                      (LOCAL_SIZE,)))
+            if recording is not None:
+                recording.collect(item0, items, events[-1], counters_buf, LEARNED_OUTCOMES,
+                                  len(COUNTERS))
         return events
 
     @device_memory_errors("rendering a pass")
@@ -285,11 +295,11 @@ class Renderer:
         With `ranges` ((pixels, 2): first, end), pixel i's samples first_i + sample0 ..,
         those before end_i (pass_counts); its slots past them in `samples` are zeros."""
         self._check_pass(seed, sample0, count)
-        parts = [self._run_pass(seed, s0, c, pixels, ranges, learned)
-                 for s0, c, learned in self._learning_pieces(sample0, count, pixels, ranges)]
+        parts = [self._run_pass(seed, s0, c, pixels, ranges, rec)
+                 for s0, c, rec in self._learning_pieces(sample0, count, pixels, ranges)]
         return parts[0] if len(parts) == 1 else _joined(parts, samples_axis=0)
 
-    def _run_pass(self, seed, sample0, count, pixels, ranges, learned) -> PassResult:
+    def _run_pass(self, seed, sample0, count, pixels, ranges, recording) -> PassResult:
         import pyopencl as cl
         pix_buf, n = self._pixels_buffer(pixels)
         ranges_buf = self._ranges_buffer(ranges, n)
@@ -305,12 +315,14 @@ class Renderer:
                                 hostbuf=out)
         counters_buf = cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY, counters.nbytes)
         values = self._pass_values(pix_buf, n, seed, sample0, count, ranges_buf)
-        outputs = {"out": out_buf, "counters_out": counters_buf}
-        outputs.update(learned)
+        outputs = {"out": out_buf, "counters_out": counters_buf,
+                   **(recording.args if recording else {})}
         events = self._launch(self.kernel, n, lambda item0, items: self._args(
-            RENDER_PASS, values, item0, items, outputs))
+            RENDER_PASS, values, item0, items, outputs), recording, counters_buf)
         cl.enqueue_copy(self.queue, out, out_buf, wait_for=events)
-        return self._pass_result(events, counters, counters_buf, out)
+        res = self._pass_result(events, counters, counters_buf, out)
+        res.kernel_seconds += self._recount(recording, seed, sample0, count, pixels, ranges)
+        return res
 
     @device_memory_errors("rendering a pass")
     def run_pass_sums(self, sums: "DeviceSums", seed: int, sample0: int, count: int,
@@ -322,11 +334,11 @@ class Renderer:
         PassResult has no samples (an empty array); the non-finite ones are counted into the
         accumulator as Accumulator.add would."""
         self._check_pass(seed, sample0, count)
-        parts = [self._run_pass_sums(sums, seed, s0, c, pixels, by_item, ranges, learned)
-                 for s0, c, learned in self._learning_pieces(sample0, count, pixels, ranges)]
+        parts = [self._run_pass_sums(sums, seed, s0, c, pixels, by_item, ranges, rec)
+                 for s0, c, rec in self._learning_pieces(sample0, count, pixels, ranges)]
         return parts[0] if len(parts) == 1 else _joined(parts, samples_axis=None)
 
-    def _run_pass_sums(self, sums, seed, sample0, count, pixels, by_item, ranges, learned
+    def _run_pass_sums(self, sums, seed, sample0, count, pixels, by_item, ranges, recording
                        ) -> PassResult:
         import pyopencl as cl
         pix_buf, n = self._pixels_buffer(pixels)
@@ -337,13 +349,43 @@ class Renderer:
         values = self._pass_values(pix_buf, n, seed, sample0, count, ranges_buf)
         outputs = {"sum": sums.sum, "sum_sq": sums.sum_sq, "count": sums.count,
                    "nonfinite": sums.nonfinite, "counters_out": counters_buf,
-                   "by_item": int(by_item), **learned}
+                   "by_item": int(by_item), **(recording.args if recording else {})}
         events = self._launch(self.sums_kernel, n, lambda item0, items: self._args(
-            RENDER_PASS_SUMS, values, item0, items, outputs))
+            RENDER_PASS_SUMS, values, item0, items, outputs), recording, counters_buf)
         cl.enqueue_copy(self.queue, nonfinite, sums.nonfinite, wait_for=events)
         res = self._pass_result(events, counters, counters_buf, np.zeros((0, n, 3), np.float32))
         sums.acc.nonfinite += int(nonfinite.sum(dtype=np.int64))
+        res.kernel_seconds += self._recount(recording, seed, sample0, count, pixels, ranges)
         return res
+
+    def _recount(self, recording, seed, sample0, count, pixels, ranges) -> float:
+        """Render again the items of a learning pass whose records did not fit their share
+        (lights.learner), alone and with room for all: the same samples, so the same records,
+        which are counted; the samples themselves are thrown away. Its kernel seconds."""
+        import pyopencl as cl
+        if recording is None:
+            return 0.0
+        idx, need = recording.overflowed()
+        if not idx.size:
+            return 0.0
+        pixels = self.all_pixels if pixels is None else np.ascontiguousarray(pixels, np.uint32)
+        pix_buf, m = self._pixels_buffer(pixels[idx])
+        ranges_buf = self._ranges_buffer(
+            None if ranges is None else np.ascontiguousarray(ranges, np.uint32)[idx], m)
+        again = recording.learner.recording(True, count, m, capacity=int(need.max()))
+        mf = cl.mem_flags
+        counters_buf = cl.Buffer(self.ctx, mf.WRITE_ONLY, 4 * len(COUNTERS) * m)
+        outputs = {"out": cl.Buffer(self.ctx, mf.WRITE_ONLY, 12 * count * m),
+                   "counters_out": counters_buf, **again.args}
+        values = self._pass_values(pix_buf, m, seed, sample0, count, ranges_buf)
+        events = self._launch(self.kernel, m, lambda item0, items: self._args(
+            RENDER_PASS, values, item0, items, outputs), again, counters_buf)
+        self.queue.finish()
+        if again.overflow or again.counted != int(need.sum()):
+            raise AssertionError("a learning pass's items recorded other outcomes when "
+                                 "rendered again: the records are not a function of the "
+                                 "samples")
+        return sum((ev.profile.end - ev.profile.start) * 1e-9 for ev in events)
 
     def resume_learning(self, state: dict, pixels: np.ndarray | None = None) -> None:
         """The learned state (Learner.state) of a partial render, for its next passes."""
@@ -353,10 +395,14 @@ class Renderer:
 
     def _new_learner(self):
         """An untrained Learner of this scene's learned layout (made once per renderer)."""
-        from manylights.lights.learned import Learner, layout_of
+        from manylights.lights.learned import layout_of
+        from manylights.lights.learner import Learner, outcomes_per_sample
         if self._learned_layout is None:
             self._learned_layout = layout_of(self.scene)
-        return Learner(self.ctx, self.queue, self._learned_layout)
+        integrator, max_depth = resolve_integrator(self.scene, self.options)
+        per_sample = outcomes_per_sample(integrator, max_depth, self.options.rr_depth,
+                                         self.options.shadow_rays)
+        return Learner(self.ctx, self.queue, self._learned_layout, per_sample)
 
     @staticmethod
     def _learner_key(pixels) -> bytes:
@@ -364,15 +410,16 @@ class Renderer:
             np.ascontiguousarray(pixels, np.uint32).tobytes(), digest_size=16).digest()
 
     def _learning_pieces(self, sample0, count, pixels, ranges):
-        """Yield (first sample, count, buffers) of the launches of a pass: one, with no
-        buffers to add, for an estimator that does not learn. A learning one's pass is cut
-        where its tables change (learned.split_at_boundaries), each piece's tables made just
-        before it is yielded (so after the pieces before it have run), with the counts it adds
-        to: its render's Learner, by pixel list (a new render starts at sample 0). With
-        per-item ranges the items' sample indices differ, so the tables stay as the render's
-        earlier passes left them."""
+        """Yield (first sample, count, recording) of the launches of a pass: one, with no
+        recording, for an estimator that does not learn. A learning one's pass is cut where
+        its tables change (learned.split_at_boundaries), each piece's tables made just before
+        it is yielded (so after the pieces before it have run, and their records have been
+        counted), with its Recording (lights.learner): its render's Learner's buffers, by
+        pixel list (a new render starts at sample 0), and the counting of its outcomes while
+        the render learns. With per-item ranges the items' sample indices differ, so the
+        tables stay as the render's earlier passes left them, and every sample is counted."""
         if not self.estimator.learns:
-            yield sample0, count, {}
+            yield sample0, count, None
             return
         from manylights.lights.learned import split_at_boundaries
         key = self._learner_key(pixels)
@@ -380,12 +427,13 @@ class Renderer:
         if learner is None or (sample0 == 0 and ranges is None):
             learner = self._learners[key] = self._new_learner()
         self.last_learner = learner
+        n = self.num_pixels if pixels is None else len(pixels)
         if ranges is not None:
-            yield sample0, count, learner.launch_buffers(0)
+            yield sample0, count, learner.recording(True, count, n)
             return
         for s0, c in split_at_boundaries(sample0, count):
             learner.prepare(s0)
-            yield s0, c, learner.launch_buffers(s0)
+            yield s0, c, learner.recording(learner.learning(s0), c, n)
 
     def _pass_result(self, events, counters, counters_buf, samples) -> PassResult:
         """Wait for a pass's launches; its counters' totals and kernel seconds."""

@@ -28,6 +28,9 @@ COUNTERS = (
                                      "(distance 0)"),
     Counter("dropped_infinite_pdf", "light samples dropped: the solid-angle density "
                                     "overflows float32 (a light seen edge-on, a tiny light)"),
+    Counter("learned_outcomes", "learned, while it learns: next-event outcomes recorded in "
+                                "learned_records (beyond learned_capacity: those that did not "
+                                "fit)"),
 )
 
 # The buffers every render reads, whatever its estimator.
@@ -55,6 +58,8 @@ SCENE_SCALARS = (
     scalar("num_triangles", "int"),
     scalar("num_lights", "int"),
     scalar("num_emitter_triangles", "int", "the emitter BVH's triangles"),
+    scalar("learned_capacity", "uint", "learned_records' slots a work-item (0: not learning; "
+                                       "set per launch, lights.learner.Recording)"),
 )
 STRUCTURE_BUFFERS = tuple(p for s in LIGHT_STRUCTURES.values() for p in s.buffers)
 
@@ -107,4 +112,5 @@ GEOMETRY_VIEW = scene_view([p.name for p in GEOMETRY_BUFFERS] + ["num_triangles"
 def scene_scalars(scene) -> dict:
     """The values of SCENE_SCALARS for a Scene."""
     return {"num_triangles": scene.num_triangles, "num_lights": len(scene.lights),
-            "num_emitter_triangles": int((np.asarray(scene.tri_light) >= 0).sum())}
+            "num_emitter_triangles": int((np.asarray(scene.tri_light) >= 0).sum()),
+            "learned_capacity": 0}

@@ -1,0 +1,248 @@
+"""One render's learned state (Learner) and how the outcomes of its learning window's
+next-event samples are counted: without atomics, in an order that does not matter.
+
+While a render learns, the kernel does not add to shared counts. Each work-item writes one
+record per next-event sample whose light is in the tree, in turn, to its own share of a
+launch's record buffer (cl/lights/learned.cl): the sample's (cell, group) and whether its
+light arrived, as ((cell * LEARNED_GROUPS + group) << 1) | arrived. Its counter
+`learned_outcomes` (scene_params.COUNTERS) says how many it had. The host counts each
+launch's records with one np.bincount, into int64 counts of each code, whence the per-
+(cell, group) trials and hits, uint32 as the device's increments were (wrapping alike past
+2^32): sums of integers, so the counts, the tables made from them and the images are those
+of any order of counting.
+
+A work-item's share holds `count` (the launch's samples per item) times the most outcomes
+one camera sample can have (outcomes_per_sample): a next-event estimate of SHADOW_RAYS
+shadow rays at each vertex that has one, one vertex for `direct`, max_depth - 1 for `path`.
+An unbounded path has no most; its share is sized for UNBOUNDED_PATH_VERTICES vertices, and
+a work-item whose samples had more records than its share holds (its counter says how many)
+is rendered again, alone with the other such items, with room for all of them: the same
+(pixel, sample) gives the same records, and the second rendering's samples are thrown away.
+The record buffer is at most RECORD_BUDGET_BYTES: a launch covers as many items as fit (a
+pass is launched in several when they do not), and it is freed once the render stops
+learning.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from manylights.constants import (LEARNED_CELLS as CELLS, LEARNED_FACTOR_ONE as FACTOR_ONE,
+                                  LEARNED_GROUPS as MAX_GROUPS, LEARNED_NODES as MAX_NODES,
+                                  LEARNED_UNTIL)
+from manylights.lights.learned import LearnedLayout, make_tables
+
+# A launch's records at most (4 bytes each): bounds the learning window's device memory.
+RECORD_BUDGET_BYTES = 16 << 20
+# Vertices past rr_depth that an unbounded path's share of records allows for. Russian
+# roulette keeps a path at a vertex with about its throughput's probability (at most 0.95),
+# so longer paths are rare unless the albedos are near 1; a work-item whose samples had more
+# records than its share (pooled over its samples) is rendered again (the module's docstring).
+UNBOUNDED_PATH_EXTRA = 11
+# The record's code: (cell, group) above one bit of "arrived".
+CODES = 2 * CELLS * MAX_GROUPS
+assert CODES <= 2**32
+
+
+def outcomes_per_sample(integrator: str, max_depth: int, rr_depth: int,
+                        shadow_rays: int) -> int:
+    """The most next-event outcomes one camera sample has (the integrators call the
+    estimator SHADOW_RAYS times a vertex, cl/integrators/nee.cl next_event): `direct` at its
+    first hit; `path` at every vertex before its last segment (path.cl stops before next-
+    event estimation at depth max_depth), so max_depth - 1 vertices; an unbounded path has no
+    most, and gets rr_depth + UNBOUNDED_PATH_EXTRA (the longer ones are counted again)."""
+    if integrator == "direct":
+        vertices = 1
+    elif max_depth >= 0:
+        vertices = max(max_depth - 1, 0)
+    else:
+        vertices = rr_depth + UNBOUNDED_PATH_EXTRA
+    return vertices * shadow_rays
+
+
+def count_records(records: np.ndarray, used: np.ndarray) -> np.ndarray:
+    """(CODES,) int64: how often each code appears in the first used[i] records of row i of
+    records ((items, capacity) uint32; used[i] <= capacity)."""
+    valid = np.arange(records.shape[1]) < used[:, None]
+    return np.bincount(records[valid], minlength=CODES)
+
+
+@dataclass
+class Update:
+    at: int                 # the sample index from which the tables are used
+    trained_cells: int      # cells with at least one counted sample
+    seconds: float          # host time: making and uploading the tables
+
+
+@dataclass
+class Learner:
+    """One render's learned state (a plain render's, or one region's of a selective
+    render): the tables in use on the device, the counts on the host. `prepare(s)` before a
+    launch whose samples start at s makes the tables anew at each power of two, from the
+    samples before it (those the render has merged: passes come in sample order).
+    `per_sample`: outcomes_per_sample of the render's options."""
+    ctx: object
+    queue: object
+    layout: LearnedLayout
+    per_sample: int
+    made_at: int = 0
+    updates: list = field(default_factory=list)
+    count_seconds: float = 0.0      # host time: reading the records back and counting them
+    records_peak_bytes: int = 0
+    rendered_again: int = 0         # work-items rendered again for records that did not fit
+
+    def __post_init__(self):
+        import pyopencl as cl
+        mf = cl.mem_flags
+        self.table = cl.Buffer(self.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR,
+                               hostbuf=np.full((CELLS, MAX_NODES), FACTOR_ONE, np.uint8))
+        self.counts = np.zeros(CODES, np.int64)     # of each record code so far
+        self._records = None        # the record buffer, kept between launches while learning
+
+    @property
+    def nbytes(self) -> int:
+        """Device bytes at the peak: the tables and the largest record buffer."""
+        return self.table.size + self.records_peak_bytes
+
+    def learning(self, sample0: int) -> bool:
+        """Do samples from sample0 on still count (LEARNED_UNTIL)?"""
+        return sample0 < LEARNED_UNTIL
+
+    def recording(self, learning: bool, count: int, items: int,
+                  capacity: int | None = None) -> "Recording":
+        """The learned buffers of the launches of `items` work-items of `count` samples
+        each, counting their outcomes if `learning`. `capacity`: records a work-item, if not
+        count * per_sample."""
+        if not learning or self.per_sample == 0:
+            self._records = None        # the render has stopped learning: freed
+            return Recording(self, 0, max(items, 1), None)
+        cap = count * self.per_sample if capacity is None else capacity
+        per_launch = max(1, min(items, (RECORD_BUDGET_BYTES // 4) // cap))
+        return Recording(self, cap, per_launch, self._record_buffer(4 * cap * per_launch))
+
+    def _record_buffer(self, nbytes: int):
+        import pyopencl as cl
+        if self._records is None or self._records.size < nbytes:
+            self._records = None
+            self._records = cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY, nbytes)
+            self.records_peak_bytes = max(self.records_peak_bytes, nbytes)
+        return self._records
+
+    @property
+    def trials(self) -> np.ndarray:
+        """(CELLS, MAX_GROUPS) uint32: the samples counted per cell and group (modulo 2^32,
+        as the device's uint32 increments were)."""
+        per = self.counts.reshape(CELLS, MAX_GROUPS, 2)
+        return (per[..., 0] + per[..., 1]).astype(np.uint32)
+
+    @property
+    def hits(self) -> np.ndarray:
+        """(CELLS, MAX_GROUPS) uint32: those that brought light."""
+        return self.counts.reshape(CELLS, MAX_GROUPS, 2)[..., 1].astype(np.uint32)
+
+    def prepare(self, sample0: int) -> None:
+        import pyopencl as cl
+        at = 1 << (min(sample0, LEARNED_UNTIL).bit_length() - 1) if sample0 > 0 else 0
+        if at <= self.made_at:
+            return
+        t0 = time.perf_counter()
+        trials = self.trials
+        tables = make_tables(trials, self.hits, self.layout)
+        cl.enqueue_copy(self.queue, self.table, tables)
+        self.queue.finish()
+        self.made_at = at
+        self.updates.append(Update(at, int(np.count_nonzero(trials.any(axis=1))),
+                                   time.perf_counter() - t0))
+
+    def state(self) -> dict[str, np.ndarray]:
+        """The tables in use, the counts so far and the index the tables were made at: what
+        a resumed render needs to go on learning as the uninterrupted one did."""
+        import pyopencl as cl
+        table = np.empty((CELLS, MAX_NODES), np.uint8)
+        cl.enqueue_copy(self.queue, table, self.table)
+        self.queue.finish()
+        return {"table": table, "trials": self.trials, "hits": self.hits,
+                "made_at": np.int64(self.made_at)}
+
+    def restore(self, state: dict) -> None:
+        """Go on from a state() of the same render."""
+        import pyopencl as cl
+        shapes = {"table": (CELLS, MAX_NODES), "trials": (CELLS, MAX_GROUPS),
+                  "hits": (CELLS, MAX_GROUPS)}
+        for k, shape in shapes.items():
+            a = np.asarray(state[k])
+            if a.shape != shape:
+                raise ValueError(f"learned state {k}: shape {a.shape}, expected {shape}")
+        cl.enqueue_copy(self.queue, self.table, np.ascontiguousarray(state["table"], np.uint8))
+        self.queue.finish()
+        trials = np.asarray(state["trials"], np.int64)
+        hits = np.asarray(state["hits"], np.int64)
+        per = self.counts.reshape(CELLS, MAX_GROUPS, 2)
+        per[..., 1] = hits
+        per[..., 0] = (trials - hits) % 2**32   # the misses, as the uint32 counts give them
+        self.made_at = int(state["made_at"])
+
+    def record(self) -> dict:
+        """For the run record: the updates, the memory and the host time they took."""
+        return {"learned_updates": [u.at for u in self.updates],
+                "learned_trained_cells": self.updates[-1].trained_cells if self.updates else 0,
+                "learned_update_seconds": sum(u.seconds for u in self.updates),
+                "learned_count_seconds": self.count_seconds,
+                "learned_rendered_again": self.rendered_again,
+                "learned_bytes": self.nbytes,
+                "learned_host_bytes": self.counts.nbytes,
+                "learned_cells": CELLS, "learned_groups": self.layout.num_groups,
+                "learned_nodes": self.layout.num_nodes}
+
+
+@dataclass
+class Recording:
+    """The learned buffers of the launches of one pass piece (args) and, while the render
+    learns, the counting of their records after each launch (collect): `capacity` records a
+    work-item, `per_launch` work-items a launch; capacity 0: nothing is recorded."""
+    learner: Learner
+    capacity: int
+    per_launch: int
+    buffer: object
+    overflow: list = field(default_factory=list)    # (item indices, records each needed)
+    counted: int = 0                                # records counted
+
+    @property
+    def args(self) -> dict:
+        return {"learned_table": self.learner.table, "learned_records": self.buffer,
+                "learned_capacity": self.capacity}
+
+    def collect(self, item0: int, items: int, event, counters_buf, counter: int,
+                counters_per_item: int) -> None:
+        """Count the records of the launch (`event`) of items item0 .. item0 + items - 1,
+        whose numbers are column `counter` of counters_buf ((pass items,
+        counters_per_item) uint32); remember the items that had more than their share."""
+        import pyopencl as cl
+        if not self.capacity:
+            return
+        event.wait()
+        t0 = time.perf_counter()
+        queue = self.learner.queue
+        counters = np.empty((items, counters_per_item), np.uint32)
+        cl.enqueue_copy(queue, counters, counters_buf, src_offset=4 * counters_per_item * item0)
+        records = np.empty((items, self.capacity), np.uint32)
+        cl.enqueue_copy(queue, records, self.buffer)
+        used = counters[:, counter].astype(np.int64)
+        over = used > self.capacity
+        if over.any():
+            self.overflow.append((item0 + np.flatnonzero(over), used[over]))
+            self.learner.rendered_again += int(np.count_nonzero(over))
+            used[over] = 0              # counted when they are rendered again
+        self.learner.counts += count_records(records, used)
+        self.counted += int(used.sum())
+        self.learner.count_seconds += time.perf_counter() - t0
+
+    def overflowed(self) -> tuple[np.ndarray, np.ndarray]:
+        """The items (indices in the pass) to render again, and the records each needed."""
+        if not self.overflow:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        return (np.concatenate([i for i, _ in self.overflow]),
+                np.concatenate([u for _, u in self.overflow]))
