@@ -1,0 +1,83 @@
+"""Cost of a sample inside the learned estimator's learning window against one after it, with
+`tree` (which never learns) as the control: each sample index 0 .. 2 * LEARNED_UNTIL - 1 is
+rendered as its own pass of the whole image, in sample order, as a render would.
+
+    python benchmarks/learning_window_cost.py [--scenes cornell-36,many-1000]
+                                              [--estimators tree,learned] [--repeats 3]
+
+Prints, per scene and estimator, the median over repeats of the kernel seconds per sample
+and of the wall seconds per sample (the pass as the host sees it: the launch, and for
+`learned` whatever the host does with the window's outcomes) inside the window (samples
+0 .. LEARNED_UNTIL - 1) and after it, and their ratio. Repeats take the estimators turn
+about, so that a change in the machine's load falls on both alike.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from bench_common import machine  # noqa: E402
+
+from manylights.constants import LEARNED_UNTIL  # noqa: E402
+from manylights.renderer.accumulate import Accumulator  # noqa: E402
+from manylights.renderer.options import RenderOptions  # noqa: E402
+from manylights.renderer.passes import DeviceScene, DeviceSums  # noqa: E402
+from manylights.scene.mitsuba_xml import load_scene  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def per_sample_seconds(r, seed: int) -> tuple[list[float], list[float]]:
+    """Kernel and wall seconds of samples 0 .. 2 * LEARNED_UNTIL - 1, one pass each."""
+    sums = DeviceSums(r, Accumulator(r.num_pixels))
+    kernel, wall = [], []
+    for s in range(2 * LEARNED_UNTIL):
+        t0 = time.perf_counter()
+        res = r.run_pass_sums(sums, seed, s, 1)
+        wall.append(time.perf_counter() - t0)
+        kernel.append(res.kernel_seconds)
+    sums.read_back()
+    return kernel, wall
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenes", default="cornell-36,many-1000")
+    ap.add_argument("--estimators", default="tree,learned")
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args(argv)
+    print(machine())
+    w = LEARNED_UNTIL
+    print(f"{'scene':12s} {'estimator':10s} {'kernel ms/sample: window':>25s} {'after':>8s} "
+          f"{'ratio':>6s} {'wall ms/sample: window':>23s} {'after':>8s} {'ratio':>6s}")
+    for sname in args.scenes.split(","):
+        scene = load_scene(ROOT / "scenes" / f"{sname}.xml")
+        scene.hide_emitters = True
+        ds = DeviceScene(scene)
+        renderers = {e: ds.renderer(RenderOptions(e)) for e in args.estimators.split(",")}
+        for r in renderers.values():
+            per_sample_seconds(r, 999)            # warm-up: the first launches compile
+        runs = {e: [] for e in renderers}
+        for rep in range(args.repeats):
+            for e, r in renderers.items():
+                runs[e].append(per_sample_seconds(r, rep))
+        for e, rr in runs.items():
+            med = []
+            for which in (0, 1):                  # kernel, wall
+                inside = statistics.median(sum(x[which][:w]) / w for x in rr)
+                after = statistics.median(sum(x[which][w:]) / w for x in rr)
+                med.append((inside * 1e3, after * 1e3, inside / after))
+            (ki, ka, kr), (wi, wa, wr) = med
+            print(f"{sname:12s} {e:10s} {ki:25.2f} {ka:8.2f} {kr:6.2f} {wi:23.2f} {wa:8.2f} "
+                  f"{wr:6.2f}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
