@@ -5,10 +5,12 @@ rendered as its own pass of the whole image, in sample order, as a render would.
     python benchmarks/learning_window_cost.py [--scenes cornell-36,many-1000]
                                               [--estimators tree,learned] [--repeats 3]
 
-Prints, per scene and estimator, the median over repeats of the kernel seconds per sample
-and of the wall seconds per sample (the pass as the host sees it: the launch, and for
-`learned` whatever the host does with the window's outcomes) inside the window (samples
-0 .. LEARNED_UNTIL - 1) and after it, and their ratio. Repeats take the estimators turn
+Prints, per scene and estimator, the median over repeats of three costs per sample inside
+the window (samples 0 .. LEARNED_UNTIL - 1) and after it, and their ratio: kernel seconds
+(the launches' profiled time), wall seconds (the pass as the host sees it: the launches and,
+for `learned`, what the host does with the window's outcomes and its tables) and the
+process's CPU seconds (its own threads and PoCL's: the work done, which other processes on
+a shared machine inflate less than they do the wall clock). Repeats take the estimators turn
 about, so that a change in the machine's load falls on both alike.
 """
 
@@ -33,17 +35,18 @@ from manylights.scene.mitsuba_xml import load_scene  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def per_sample_seconds(r, seed: int) -> tuple[list[float], list[float]]:
-    """Kernel and wall seconds of samples 0 .. 2 * LEARNED_UNTIL - 1, one pass each."""
+def per_sample_seconds(r, seed: int) -> tuple[list[float], list[float], list[float]]:
+    """Kernel, wall and CPU seconds of samples 0 .. 2 * LEARNED_UNTIL - 1, one pass each."""
     sums = DeviceSums(r, Accumulator(r.num_pixels))
-    kernel, wall = [], []
+    kernel, wall, cpu = [], [], []
     for s in range(2 * LEARNED_UNTIL):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = r.run_pass_sums(sums, seed, s, 1)
         wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
         kernel.append(res.kernel_seconds)
     sums.read_back()
-    return kernel, wall
+    return kernel, wall, cpu
 
 
 def main(argv=None) -> int:
@@ -54,8 +57,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     print(machine())
     w = LEARNED_UNTIL
-    print(f"{'scene':12s} {'estimator':10s} {'kernel ms/sample: window':>25s} {'after':>8s} "
-          f"{'ratio':>6s} {'wall ms/sample: window':>23s} {'after':>8s} {'ratio':>6s}")
+    kinds = ("kernel", "wall", "CPU")
+    print(f"{'scene':12s} {'estimator':10s} " + " ".join(
+        f"{k + ' ms/sample: window':>25s} {'after':>7s} {'ratio':>5s}" for k in kinds))
     for sname in args.scenes.split(","):
         scene = load_scene(ROOT / "scenes" / f"{sname}.xml")
         scene.hide_emitters = True
@@ -68,14 +72,12 @@ def main(argv=None) -> int:
             for e, r in renderers.items():
                 runs[e].append(per_sample_seconds(r, rep))
         for e, rr in runs.items():
-            med = []
-            for which in (0, 1):                  # kernel, wall
+            cells = []
+            for which in range(len(kinds)):
                 inside = statistics.median(sum(x[which][:w]) / w for x in rr)
                 after = statistics.median(sum(x[which][w:]) / w for x in rr)
-                med.append((inside * 1e3, after * 1e3, inside / after))
-            (ki, ka, kr), (wi, wa, wr) = med
-            print(f"{sname:12s} {e:10s} {ki:25.2f} {ka:8.2f} {kr:6.2f} {wi:23.2f} {wa:8.2f} "
-                  f"{wr:6.2f}", flush=True)
+                cells.append(f"{inside * 1e3:25.2f} {after * 1e3:7.2f} {inside / after:5.2f}")
+            print(f"{sname:12s} {e:10s} " + " ".join(cells), flush=True)
     return 0
 
 
