@@ -663,7 +663,6 @@ def wall_lights():
     u = np.linspace(-0.8, 0.8, 8)
     a, b = (g.ravel() for g in np.meshgrid(u, u, indexing="ij"))
     s, off = 0.04, 1e-3
-    one, zero = np.ones(64), np.zeros(64)
     rows = []   # (centre, e1, e2) per wall, cross(e1, e2) facing into the room
     for axis in range(3):
         for sign in (-1.0, 1.0):
