@@ -1,6 +1,6 @@
 """Time to a given error, each estimator swept in spp until it gets there, side by side.
 
-    python benchmarks/time_to_error.py [--scenes rooms-1k,rooms-10k,cornell-36,many-1000]
+    python benchmarks/time_to_error.py [--scenes rooms-1k,rooms-10k,cornell-36,many-1000,FILE.xml]
         [--estimators power,tree,ris,learned] [--target 0.01] [--seeds 3]
         [--reference-spp 4096] [--reference-estimator learned] [--max-spp 4096] [-o DIR]
 
@@ -9,11 +9,12 @@ For every scene at its own image size and every estimator: renders of 1, 2, 4, .
 --max-spp). The time to the target is interpolated on the log-log curve of mean relMSE
 against mean seconds between the two measured budgets that bracket it, never extrapolated
 (an estimator that never gets below the target in the sweep gets no time, and says so).
-Seconds are kernel seconds, the render's own time; wall seconds and the one-off start-up
-(building the light structures and compiling the program, measured by a warm-up render of
-one pass that is not counted) are in their own columns. The learned estimator's training
-is part of its render time. relMSE at equal time: each estimator's relMSE interpolated at
-the time `tree` took to reach the target. The visible share is the fraction of shadow rays
+Seconds are render seconds: kernel seconds, and for the learned estimator the host's table
+updates and counting between passes too (its training is part of its render time); wall
+seconds and the one-off start-up (building the light structures and compiling the program,
+measured by a warm-up render of one pass that is not counted) are in their own columns.
+relMSE at equal time: each estimator's relMSE interpolated at the time `tree` took to reach
+the target. The visible share is the fraction of shadow rays
 that reached their light (render records' shadow_rays and shadow_rays_blocked), taken at
 the largest budget.
 
@@ -98,7 +99,11 @@ def sweep(scene, ds, name, ref, target, seeds, max_spp):
         for s in range(seeds):
             res = render(scene, opts, spp=spp, seed=s, renderer=r)
             errs.append(relmse(res.mean, ref))
-            kern.append(res.metadata["kernel_seconds"])
+            # The learned estimator's table updates and counting run on the host between
+            # passes: part of its render time.
+            kern.append(res.metadata["kernel_seconds"]
+                        + res.metadata.get("learned_update_seconds", 0.0)
+                        + res.metadata.get("learned_count_seconds", 0.0))
             wall.append(res.metadata["wall_seconds"])
             cast += res.metadata.get("shadow_rays", 0)
             blocked += res.metadata.get("shadow_rays_blocked", 0)
@@ -133,7 +138,8 @@ def main(argv=None) -> int:
               "scenes": {}}
     rows = []
     for sname in args.scenes.split(","):
-        path = ROOT / "scenes" / f"{sname}.xml"
+        path = Path(sname) if sname.endswith(".xml") else ROOT / "scenes" / f"{sname}.xml"
+        sname = path.stem
         scene = load_scene(path)
         scene.hide_emitters = True
         ds = DeviceScene(scene)

@@ -166,15 +166,19 @@ def make_tables(trials: np.ndarray, hits: np.ndarray, layout: LearnedLayout) -> 
     """(cells, MAX_NODES) uint8 factors from the per-(cell, group) counts: for each node
     down to the cut, round(255 (hits + PRIOR_HITS) / (trials + PRIOR_HITS)) over the groups
     below it, at least FACTOR_MIN; FACTOR_ONE (a factor of 1) past the layout's nodes."""
-    trials = np.asarray(trials, np.float64)
-    hits = np.asarray(hits, np.float64)
     g = layout.num_groups
-    below = layout.node_groups.astype(np.float64)          # (nodes, G)
-    t = trials[:, :g] @ below.T                            # (cells, nodes)
-    h = hits[:, :g] @ below.T
-    v = (h + PRIOR_HITS) / (t + PRIOR_HITS)
+    trials = np.asarray(trials)[:, :g]
     out = np.full((trials.shape[0], MAX_NODES), FACTOR_ONE, np.uint8)
-    out[:, :layout.num_nodes] = np.clip(np.rint(v * FACTOR_ONE), FACTOR_MIN, FACTOR_ONE)
+    # A cell without samples keeps the prior's factor, (0 + PRIOR) / (0 + PRIOR) = 1: only
+    # the cells with samples are computed.
+    touched = np.flatnonzero(trials.any(axis=1))
+    if touched.size == 0:
+        return out
+    below = layout.node_groups.astype(np.float64)          # (nodes, G)
+    t = trials[touched].astype(np.float64) @ below.T       # (touched cells, nodes)
+    h = np.asarray(hits)[touched, :g].astype(np.float64) @ below.T
+    v = (h + PRIOR_HITS) / (t + PRIOR_HITS)
+    out[touched, :layout.num_nodes] = np.clip(np.rint(v * FACTOR_ONE), FACTOR_MIN, FACTOR_ONE)
     return out
 
 
