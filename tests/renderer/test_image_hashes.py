@@ -28,7 +28,7 @@ DATA = ROOT / "tests" / "data" / "image_hashes.json"
 
 SCENES = ("cornell-1", "cornell-36", "many-1000")
 ESTIMATORS = ("all", "uniform", "power", "contribution", "contribution-cdf", "tree",
-              "ris", "ris:tree")
+              "ris", "ris:tree", "learned")
 
 
 def _cases():
@@ -36,7 +36,7 @@ def _cases():
     for s in SCENES:
         for e in ESTIMATORS:
             cases[f"{s}/{e}"] = dict(scene=s, estimator=e)
-    for e in ("uniform", "power", "tree"):
+    for e in ("uniform", "power", "tree", "learned"):
         cases[f"cornell-36/{e}/path"] = dict(scene="cornell-36", estimator=e, integrator="path",
                                              max_depth=4)
     cases["cornell-36/tree/nomis"] = dict(scene="cornell-36", estimator="tree", mis=False)
