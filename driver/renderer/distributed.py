@@ -185,17 +185,24 @@ def _worker_renderer(scene_bytes: bytes, token: str, options: RenderOptions,
 
 def render_pass_task(scene_bytes: bytes, token: str, options: RenderOptions,
                      device: str | None, seed: int, sample0: int, count: int,
-                     pixels: np.ndarray | None = None, ranges: np.ndarray | None = None) -> dict:
+                     pixels: np.ndarray | None = None, ranges: np.ndarray | None = None,
+                     learned: dict | None = None, learned_token: str | None = None) -> dict:
     """One pass on this worker: samples sample0 .. sample0 + count - 1 of `pixels` (default:
     every pixel; with `ranges`, as Renderer.run_pass). `scene_bytes` (the pickled Scene) is
-    unpickled only when this worker has no Renderer for `token` yet."""
+    unpickled only when this worker has no Renderer for `token` yet. `learned`: a learning
+    estimator's state after the learning window, taken up once per render (`learned_token`)."""
     t0 = time.perf_counter()
     r = _worker_renderer(scene_bytes, token, options, device)
+    if learned is not None:
+        with _LOCK:
+            if getattr(r, "cluster_learned_token", None) != learned_token:
+                r.resume_learning(learned)
+                r.cluster_learned_token = learned_token
     setup = time.perf_counter() - t0
     res = r.run_pass(seed, sample0, count, pixels, ranges=ranges)
     return {
         "sample0": sample0, "count": count, "samples": res.samples,
-        "shadow_rays": res.shadow_rays, "dropped": res.dropped,
+        "shadow_rays": res.shadow_rays, "dropped": res.dropped, "counters": res.counters,
         "kernel_seconds": res.kernel_seconds, "task_seconds": time.perf_counter() - t0,
         "setup_seconds": setup,
         "compile_seconds": r.compile_seconds, "bvh_seconds": r.bvh_seconds,
@@ -264,11 +271,14 @@ def scene_pickle(scene) -> tuple[bytes, str]:
 class ClusterRenderer:
     """What a pass renders with on a cluster, in place of a Renderer: each worker builds its
     own (see _worker_renderer) from the pickled scene (`token`: a hash of it), the options
-    and the device."""
+    and the device; a learning estimator's state after its learning window (`learned`, a
+    future of the cluster's copy, and `learned_token`, a hash of it) with it."""
     scene_bytes: bytes
     token: str
     options: RenderOptions
     device: str | None
+    learned: object = None
+    learned_token: str | None = None
 
 
 class ClusterExecutor:
@@ -301,6 +311,7 @@ class ClusterExecutor:
             attempts[i] = attempts.get(i, 0) + 1
             f = client.submit(render_pass_task, r.scene_bytes, r.token, r.options, r.device,
                               p.seed, p.sample0, p.count, p.pixels, p.ranges,
+                              r.learned, r.learned_token,
                               key=f"{self.name}-pass{i}-try{attempts[i]}",
                               retries=self.retries, pure=False)
             index[f.key] = i
@@ -346,7 +357,7 @@ class ClusterExecutor:
                         self.on_pass(dict(out, samples=None, index=self.merged - 1))
                     yield p, PassResult(np.zeros((0, p.num_items, 3), np.float32),
                                         out["shadow_rays"], out["kernel_seconds"],
-                                        out["dropped"]), out["task_seconds"]
+                                        out["dropped"], out["counters"]), out["task_seconds"]
                 top_up()
                 if exhausted and self.merged == len(passes):
                     break
@@ -374,10 +385,6 @@ def render_distributed(scene, options: RenderOptions | str = "uniform", client=N
     from manylights.renderer.program import render_program_spec
     from manylights.lights import registry
     name = options if isinstance(options, str) else options.estimator
-    if registry.get(name).learns:
-        raise ManylightsError(f"{name} does not render on a cluster: its tables are learned "
-                              "from every earlier sample of every pixel, which no one worker "
-                              "sees")
     if client is None:
         if cluster is None:
             raise ManylightsError("render_distributed needs a client or a cluster")
@@ -394,16 +401,39 @@ def render_distributed(scene, options: RenderOptions | str = "uniform", client=N
     options = options.validate()
     spp = check_spp(scene.sensor.spp if spp is None else spp)
     k = int(pass_size or default_pass_size(scene, options))
-    start_sample = int(start_sample)
+    start_sample = first_sample = int(start_sample)
     acc = start_accumulator(scene.sensor.width * scene.sensor.height, spp, accumulator,
                             start_sample)
     n_workers = max(1, len(client.scheduler_info().get("workers", {})))
     scene_bytes, token = scene_pickle(scene)
+    learned = learned_token = window = None
+    window_seconds = 0.0
+    if registry.get(options.estimator).learns:
+        # A learning estimator's tables at each sample come from every pixel's samples before
+        # it, which no one worker sees: the learning window is rendered here, in order, and
+        # the workers render the rest with the state it ends in (tables and counts), so
+        # that the image is the local render's bit for bit.
+        from manylights.constants import LEARNED_UNTIL
+        from manylights.renderer.loop import render
+        window_end = min(spp, LEARNED_UNTIL)
+        if start_sample < window_end:
+            t0 = time.perf_counter()
+            window = render(scene, options, spp=window_end, seed=seed, pass_size=k,
+                            device=device, accumulator=acc, start_sample=start_sample)
+            window_seconds = time.perf_counter() - t0
+            start_sample = window_end
+        elif acc.learned is None:
+            raise ManylightsError(f"{options.estimator} cannot resume without its learned "
+                                  "state (the partial render's resume file keeps it)")
+        learned_token = hashlib.blake2b(b"".join(
+            np.ascontiguousarray(acc.learned[k_]).tobytes() for k_ in sorted(acc.learned)),
+            digest_size=16).hexdigest()
+        learned = client.scatter(acc.learned, broadcast=True)
     executor = ClusterExecutor(
         client, window=in_flight or max(2, PASSES_IN_FLIGHT_PER_WORKER * n_workers),
         retries=retries, resubmits=resubmits, on_pass=on_pass,
         name=f"manylights-{token[:8]}-{seed}-{os.getpid()}-{time.monotonic_ns()}")
-    program = ClusterRenderer(scene_bytes, token, options, device)
+    program = ClusterRenderer(scene_bytes, token, options, device, learned, learned_token)
     bar = Progress(spp, enabled=progress)
     out = run_passes(plain_passes(program, Sink(acc), seed, start_sample, spp, k),
                      executor=executor, bar=bar, bar_at=start_sample,
@@ -411,7 +441,7 @@ def render_distributed(scene, options: RenderOptions | str = "uniform", client=N
     bar.close()
     first = executor.first or {}
     result = plain_result(scene, render_program_spec(scene, options), options, acc, out,
-                          seed=seed, spp=spp, start_sample=start_sample, pass_size=k,
+                          seed=seed, spp=spp, start_sample=first_sample, pass_size=k,
                           wall=time.perf_counter() - wall0,
                           compile_seconds=first.get("compile_seconds", 0.0),
                           bvh_seconds=first.get("bvh_seconds", 0.0),
@@ -424,6 +454,12 @@ def render_distributed(scene, options: RenderOptions | str = "uniform", client=N
         "passes": executor.merged,
         "passes_resubmitted": executor.resubmitted,
     })
+    if learned is not None:
+        result.metadata["learned_window_seconds"] = window_seconds
+        if window is not None:      # the window's own counts belong to the render's record
+            for key in ("kernel_seconds", "shadow_rays", "shadow_rays_blocked"):
+                if key in window.metadata and key in result.metadata:
+                    result.metadata[key] += window.metadata[key]
     return result
 
 

@@ -185,13 +185,6 @@ def test_learned_agrees_with_all(rooms):
         assert abs(m["learned"] - m["all"]) / s < 3.29, (c, m, s)
 
 
-def test_cluster_is_refused(rooms):
-    from manylights.errors import ManylightsError
-    from manylights.renderer.distributed import render_distributed
-    with pytest.raises(ManylightsError, match="cluster"):
-        render_distributed(rooms, "learned", cluster="local:1", spp=2)
-
-
 def test_resumed_render_is_the_uninterrupted_one(rooms, tmp_path):
     """Stopped after a few passes inside the learning window, its state written with the
     accumulators and read back, then resumed: bit for bit the render that never stopped."""

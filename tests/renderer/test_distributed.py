@@ -64,6 +64,27 @@ def test_same_image_as_single_process(scene, reference, client):
     assert "Portable Computing Language" in m["device"]
 
 
+def test_learned_same_image_as_single_process(scene, client):
+    """The learned estimator: its learning window is rendered on the client, the rest by
+    the workers with the state it ends in; the image, shadow rays and learned state are the
+    single-process render's, and a resumed cluster render past the window too."""
+    local = render(scene, "learned", spp=SPP, seed=3, pass_size=5)
+    res = render_distributed(scene, "learned", client, spp=SPP, seed=3, pass_size=PASS)
+    _same(res, local)
+    m = res.metadata
+    assert m["cluster_processes_used"] == 2 and m["learned_window_seconds"] > 0
+    assert m["shadow_rays"] == local.metadata["shadow_rays"]
+    assert m["shadow_rays_blocked"] == local.metadata["shadow_rays_blocked"]
+    # A local render stopped past the window, resumed on the cluster.
+    calls = []
+    part = render(scene, "learned", spp=SPP, seed=3, pass_size=4,
+                  should_stop=lambda: calls.append(1) or len(calls) >= 3)
+    assert part.partial and part.metadata["spp"] == 12
+    resumed = render_distributed(scene, "learned", client, spp=SPP, seed=3, pass_size=PASS,
+                                 accumulator=part.accumulator, start_sample=12)
+    _same(resumed, local)
+
+
 def test_workers_have_own_pocl_cache_and_thread_cap(scene, client):
     from manylights.renderer.distributed import warm_up
     info = warm_up(client, scene, "uniform")
