@@ -309,7 +309,13 @@ def load_ply(path) -> np.ndarray:
             cols_of = _binary_columns(f, header, lines, path)
 
     cols = cols_of["vertex"]
-    v = np.stack([np.asarray(cols[k], np.float64) for k in "xyz"], axis=1)
+    # Float32 coordinates (most files) stay float32 until they are gathered into the
+    # float64 triangles: no float64 copy of the vertices; any other type as float64.
+    xyz = [cols[k] for k in "xyz"]
+    dtype = np.float32 if all(np.asarray(c).dtype == np.float32 for c in xyz) else np.float64
+    v = np.empty((len(xyz[0]), 3), dtype)
+    for i, c in enumerate(xyz):
+        v[:, i] = c
     if face_list is None:
         return np.zeros((0, 3, 3))
     line = lines.get("face")
@@ -322,4 +328,16 @@ def load_ply(path) -> np.ndarray:
     if ((flat < 0) | (flat >= len(v))).any():
         raise SceneError(f"PLY face refers to a vertex that does not exist "
                          f"({len(v)} vertices)", path, line)
-    return v[_fan(counts, flat.astype(np.int64))]
+    if len(counts) and (counts == 3).all():   # triangles already: the fan is the identity
+        index = flat.reshape(-1, 3)
+        if index.dtype.kind != "i":
+            index = index.astype(np.int64)
+    else:
+        index = _fan(counts, flat.astype(np.int64))
+    if v.dtype == np.float64:
+        return v[index]
+    # Widened block by block: no float32 copy of the whole mesh's triangles beside them.
+    tris = np.empty((len(index), 3, 3))
+    for a in range(0, len(index), 1 << 16):
+        tris[a:a + (1 << 16)] = v[index[a:a + (1 << 16)]]
+    return tris

@@ -29,6 +29,7 @@ from manylights.scene.model import (LIGHT_PARALLELOGRAM, LIGHT_POINT, LIGHT_TRIA
 
 MAX_PIXELS = 2 ** 26
 MAX_SPP = 2 ** 24
+_BLOCK = 1 << 16   # triangles a block, where a mesh's triangles are worked on in blocks
 
 _VALUE_TAGS = ("float", "integer", "boolean", "string", "rgb", "point", "vector", "transform")
 _PLUGIN_TAGS = ("integrator", "sensor", "sampler", "film", "rfilter", "bsdf", "shape",
@@ -272,7 +273,11 @@ class _SceneParser:
         self.default_material: int | None = None
         # Per shape: (triangles, material index or (ref id, line), tri_light).
         self.chunks: list[tuple[np.ndarray, int | tuple[str, int], np.ndarray]] = []
-        self.lights: list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+        # Per batch of lights: (type, count, emission (3,) or (count, 3), the corners and
+        # edges (p, e1, e2), or for a mesh's triangles the index of their chunk, whose
+        # triangles they are read from once those are concatenated: no per-light copy of
+        # them is held beside the triangles meanwhile).
+        self.lights: list[tuple[int, int, np.ndarray, tuple | int]] = []
         self.num_lights = 0
         self.skipped = 0
 
@@ -610,8 +615,7 @@ class _SceneParser:
             self.fail(f"cannot read mesh file {_show(filename)}: {e.strerror or e}", node.line)
         # A mesh keeps the winding of its file (Mitsuba's meshes do not reorient under a
         # mirroring to_world); flip_normals reverses it.
-        with np.errstate(all="ignore"):
-            tris = tf.transform_points(to_world, tris.reshape(-1, 3)).reshape(-1, 3, 3)
+        _transform_in_place(to_world, tris)
         if flip:
             tris = tris[:, [0, 2, 1]]
         self.add_triangles(tris, material, radiance)
@@ -629,25 +633,26 @@ class _SceneParser:
         tri_light = np.full(2 * len(quads), -1, np.int32)
         if radiance is not None:
             p = verts[quads[:, 0]]
-            tri_light = self.add_lights(LIGHT_PARALLELOGRAM, p, verts[quads[:, 1]] - p,
-                                        verts[quads[:, 3]] - p, radiance).repeat(2)
+            tri_light = self.add_lights(LIGHT_PARALLELOGRAM, len(p), radiance,
+                                        (p, verts[quads[:, 1]] - p,
+                                         verts[quads[:, 3]] - p)).repeat(2)
         self.chunks.append((tris.reshape(-1, 2, 3, 3)[ok].reshape(-1, 3, 3), material,
                             tri_light))
 
     def add_triangles(self, tris: np.ndarray, material, radiance: np.ndarray | None) -> None:
         ok = _nondegenerate(tris)
         self.skipped += int((~ok).sum())
-        tris = tris[ok]
+        if not ok.all():   # (a copy of every triangle only where some are dropped)
+            tris = tris[ok]
         tri_light = np.full(len(tris), -1, np.int32)
-        if radiance is not None:
-            tri_light = self.add_lights(LIGHT_TRIANGLE, tris[:, 0], tris[:, 1] - tris[:, 0],
-                                        tris[:, 2] - tris[:, 0], radiance)
+        if radiance is not None:   # one light a triangle of this chunk, in order
+            tri_light = self.add_lights(LIGHT_TRIANGLE, len(tris), radiance, len(self.chunks))
         self.chunks.append((tris, material, tri_light))
 
-    def add_lights(self, kind: int, p, e1, e2, emission) -> np.ndarray:
-        """Append len(p) lights; their indices."""
-        n = len(p)
-        self.lights.append((kind, p, e1, e2, np.broadcast_to(emission, (n, 3))))
+    def add_lights(self, kind: int, n: int, emission, corners: tuple | int) -> np.ndarray:
+        """Append n lights, given their corners and edges (p, e1, e2), or the index of the
+        chunk whose triangles they are; their indices."""
+        self.lights.append((kind, n, emission, corners))
         self.num_lights += n
         return np.arange(self.num_lights - n, self.num_lights, dtype=np.int32)
 
@@ -664,43 +669,80 @@ class _SceneParser:
         p = (position if position is not None else
              to_world[:3, 3] if to_world is not None else np.zeros(3))
         z = np.zeros((1, 3))
-        self.add_lights(LIGHT_POINT, p.reshape(1, 3), z, z, intensity)
+        self.add_lights(LIGHT_POINT, 1, intensity, (p.reshape(1, 3), z, z))
 
     # -- result
 
-    def assemble(self) -> Scene:
-        tri_material = []
-        for tris, material, _ in self.chunks:
-            if isinstance(material, tuple):   # a <ref>, which may name a later bsdf
-                ref_id, line = material
-                if ref_id not in self.bsdf_ids:
-                    self.fail(f"<ref> to unknown bsdf id {_show(ref_id)}", line)
-                material = self.bsdf_ids[ref_id]
-            tri_material.append(np.full(len(tris), material, np.int32))
-        def column(i: int) -> np.ndarray:
-            return np.concatenate([np.zeros((0, 3))] + [light[i] for light in self.lights])
+    def material_index(self, material: int | tuple[str, int]) -> int:
+        """A shape's material: an index, or a <ref> (id, line), which may name a later bsdf."""
+        if isinstance(material, tuple):
+            ref_id, line = material
+            if ref_id not in self.bsdf_ids:
+                self.fail(f"<ref> to unknown bsdf id {_show(ref_id)}", line)
+            return self.bsdf_ids[ref_id]
+        return material
 
-        kinds = [np.full(len(p), k, np.int32) for k, p, *_ in self.lights]
-        lights = Lights(type=np.concatenate([np.zeros(0, np.int32)] + kinds), p=column(1),
-                        e1=column(2), e2=column(3), emission=column(4))
+    def assemble(self) -> Scene:
+        tri_material = [np.full(len(tris), self.material_index(material), np.int32)
+                        for tris, material, _ in self.chunks]
+        # The triangles first, then the chunks let go (each array is held once from here),
+        # then the lights' columns filled in place, a mesh's triangle lights from the
+        # concatenated triangles: the peak is about the scene's own arrays.
+        chunks, self.chunks = self.chunks, []
+        triangles = np.concatenate([np.zeros((0, 3, 3))] + [c[0] for c in chunks])
+        tri_light = np.concatenate([np.zeros(0, np.int32)] + [c[2] for c in chunks])
+        starts = np.cumsum([0] + [len(c[0]) for c in chunks])
+        del chunks
+        n = self.num_lights
+        kind = np.empty(n, np.int32)
+        p, e1, e2, emission = (np.empty((n, 3)) for _ in range(4))
+        start = 0
+        for k, count, radiance, corners in self.lights:
+            rows = slice(start, start + count)
+            kind[rows] = k
+            emission[rows] = radiance
+            if isinstance(corners, int):
+                t = triangles[starts[corners]:starts[corners + 1]]
+                p[rows] = t[:, 0]
+                np.subtract(t[:, 1], t[:, 0], out=e1[rows])
+                np.subtract(t[:, 2], t[:, 0], out=e2[rows])
+            else:
+                p[rows], e1[rows], e2[rows] = corners
+            start += count
+        self.lights = []
         return Scene(
             path=self.path, sensor=self.sensor, integrator=self.integrator,
             max_depth=self.max_depth, hide_emitters=self.hide_emitters,
-            materials=self.materials,
-            triangles=np.concatenate([np.zeros((0, 3, 3))] + [c[0] for c in self.chunks]),
+            materials=self.materials, triangles=triangles,
             tri_material=np.concatenate([np.zeros(0, np.int32)] + tri_material),
-            tri_light=np.concatenate([np.zeros(0, np.int32)] + [c[2] for c in self.chunks]),
-            lights=lights, skipped_degenerate=self.skipped)
+            tri_light=tri_light,
+            lights=Lights(type=kind, p=p, e1=e1, e2=e2, emission=emission),
+            skipped_degenerate=self.skipped)
 
 
 def _nondegenerate(tris: np.ndarray) -> np.ndarray:
     """(T,) mask of the triangles with finite vertices and a non-zero area, both in
     float64 and after rounding to float32 (the device's copy, where a sliver can
     collapse or a huge coordinate overflow)."""
+    ok = np.empty(len(tris), bool)
+    # In blocks, so that a mesh's temporaries (its float32 copy, edges, normals) are a
+    # block's, not the mesh's.
     with np.errstate(all="ignore"):
-        t32 = tris.astype(np.float32)
-        ok = np.isfinite(tris).all(axis=(1, 2)) & np.isfinite(t32).all(axis=(1, 2))
-        for t in (tris, t32):
-            n = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
-            ok &= np.isfinite(n).all(axis=1) & (n != 0).any(axis=1)
+        for a in range(0, len(tris), _BLOCK):
+            t64 = tris[a:a + _BLOCK]
+            t32 = t64.astype(np.float32)
+            good = np.isfinite(t64).all(axis=(1, 2)) & np.isfinite(t32).all(axis=(1, 2))
+            for t in (t64, t32):
+                n = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+                good &= np.isfinite(n).all(axis=1) & (n != 0).any(axis=1)
+            ok[a:a + _BLOCK] = good
     return ok
+
+
+def _transform_in_place(m: np.ndarray, tris: np.ndarray) -> None:
+    """tris (T, 3, 3) float64 = transform_points(m, tris), block by block in place (the
+    same values, without a second copy of a mesh's triangles)."""
+    with np.errstate(all="ignore"):
+        for a in range(0, len(tris), _BLOCK):
+            block = tris[a:a + _BLOCK]
+            block[...] = tf.transform_points(m, block.reshape(-1, 3)).reshape(block.shape)
