@@ -18,6 +18,10 @@ Two layouts of the lights (`layout`):
 Both layouts draw the same random numbers in the same order, so for one seed the lights have
 the same x, z, powers, tints and enclosures; only their heights and tilts differ.
 
+Either layout can write its lights as XML elements, one `<shape type="rectangle">` each, or
+(many_lights_mesh, `--lights-as-mesh`) as the triangles of a few binary PLY meshes, one per
+level of radiance, which load far faster a light: the form for 10^5 to 10^6 lights.
+
 A third layout, "rooms" (manylights.scene.rooms), is a floor of rooms joined by doorways, where
 most lights near a point are behind a wall; `manylights generate --layout rooms` writes it.
 """
@@ -115,7 +119,17 @@ def _rotation_to(n: np.ndarray) -> np.ndarray:
     return np.stack([t, np.cross(n, t), n], axis=1)
 
 
-def many_lights_xml(spec: ManyLightsSpec) -> str:
+@dataclass(frozen=True)
+class DrawnLights:
+    """A spec's lights, drawn: one row each (float64)."""
+    centres: np.ndarray    # (N, 3)
+    normals: np.ndarray    # (N, 3) unit, facing down
+    radiance: np.ndarray   # (N, 3) of the square light of side spec.side
+    occluded: np.ndarray   # (N,) bool: enclosed in a box
+    decade: np.ndarray     # (N,) log10 of the power's scale, in [0, spec.decades]
+
+
+def draw_lights(spec: ManyLightsSpec) -> DrawnLights:
     spec.validate()
     rng = np.random.default_rng(spec.seed)
     n, e = spec.lights, spec.extent
@@ -128,12 +142,19 @@ def many_lights_xml(spec: ManyLightsSpec) -> str:
                                np.sin(tilt) * np.sin(azim)])
     # Radiance log-uniform over the decades, a warm-to-cool tint per light; normalised so the
     # total power (sum of pi A L) is about 60 whatever N and the size: a floor irradiance of ~1.
-    scale = 10.0 ** rng.uniform(0, spec.decades, n)
+    decade = rng.uniform(0, spec.decades, n)
+    scale = 10.0 ** decade
     scale *= 20.0 / (scale.sum() * spec.side ** 2)
     tint = rng.uniform(0.6, 1.0, (n, 3))
     radiance = scale[:, None] * tint
     occluded = rng.random(n) < spec.occluded
-    half = spec.side / 2
+    return DrawnLights(centres, normals, radiance, occluded, decade)
+
+
+def scene_head(spec: ManyLightsSpec, enclosed: int) -> list[str]:
+    """The XML lines before the lights: the sensor, the materials (`black` for the lights and
+    their enclosures), the floor (and ceiling) and the three boxes."""
+    n, e = spec.lights, spec.extent
     if spec.layout == "volume":   # above and behind the cloud of lights
         layout_note = ""
         eye, target = f"0 {e * 1.1:.6g} {e * 1.9:.6g}", "0 0.3 0"
@@ -143,7 +164,7 @@ def many_lights_xml(spec: ManyLightsSpec) -> str:
 
     out = ['<scene version="3.0.0">',
            f'  <!-- manylights generate: {n} lights, {spec.decades:g} decades of power, '
-           f'size {spec.side:g}, {occluded.sum()} enclosed (seed {spec.seed}){layout_note} -->',
+           f'size {spec.side:g}, {enclosed} enclosed (seed {spec.seed}){layout_note} -->',
            '  <default name="hide_emitters" value="false"/>',
            '  <integrator type="direct"><boolean name="hide_emitters" value="$hide_emitters"/></integrator>',
            '  <sensor type="perspective">',
@@ -167,7 +188,16 @@ def many_lights_xml(spec: ManyLightsSpec) -> str:
     for cx, cz, s in ((-1.2, 0.4, 0.5), (1.0, -0.8, 0.35), (0.2, 1.5, 0.25)):
         out.append(f'  <shape type="cube"><transform name="to_world"><scale value="{s}"/>'
                    f'<translate x="{cx}" y="{s}" z="{cz}"/></transform><ref id="box"/></shape>')
-    for i in range(n):
+    return out
+
+
+def many_lights_xml(spec: ManyLightsSpec) -> str:
+    drawn = draw_lights(spec)
+    centres, normals, radiance, occluded = (drawn.centres, drawn.normals, drawn.radiance,
+                                            drawn.occluded)
+    out = scene_head(spec, int(occluded.sum()))
+    half = spec.side / 2
+    for i in range(spec.lights):
         m = np.eye(4)
         m[:3, :3] = _rotation_to(normals[i]) * half
         m[:3, 3] = centres[i]
@@ -182,6 +212,93 @@ def many_lights_xml(spec: ManyLightsSpec) -> str:
                        f'<ref id="black"/></shape>')
     out.append("</scene>")
     return "\n".join(out) + "\n"
+
+
+def _frames(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """_rotation_to's tangent and bitangent for every row of normals (N, 3) at once."""
+    a = np.where((np.abs(normals[:, 0]) < 0.9)[:, None], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    t = np.cross(a, normals)
+    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    return t, np.cross(normals, t)
+
+
+RADIANCE_LEVELS = 16   # the meshes of a --lights-as-mesh scene (a factor 1.8 apart at 4 decades)
+
+
+def mesh_file_name(stem: str, level: int | None) -> str:
+    """The PLY file of one level of lights (None: of the lights' enclosures) beside the
+    scene `stem`.xml."""
+    return f"{stem}.enclosures.ply" if level is None else f"{stem}.lights-{level}.ply"
+
+
+def light_triangles(spec: ManyLightsSpec, drawn: DrawnLights) -> np.ndarray:
+    """(N, 3, 3) the mesh form's lights: each the half (p, p + e1, p + e2) of the square
+    light p + a e1 + b e2 of the XML form, so the same corner, edges and normal."""
+    half = spec.side / 2
+    t, b = _frames(drawn.normals)
+    c = drawn.centres
+    return np.stack([c - half * (t + b), c + half * (t - b), c + half * (b - t)], axis=1)
+
+
+def radiance_levels(spec: ManyLightsSpec, drawn: DrawnLights,
+                    levels: int) -> tuple[np.ndarray, np.ndarray]:
+    """(N,) each light's level, the powers' decades cut into `levels` equal steps, and
+    (levels, 3) each level's radiance for the mesh form's half-size lights: twice the mean
+    of its lights' (so the total power is that of the XML form); zero where a level is
+    empty."""
+    if not 1 <= levels <= 1000:
+        raise ManylightsError(f"radiance levels must be in 1..1000 (got {levels})")
+    if spec.decades > 0:
+        level = np.minimum((drawn.decade / spec.decades * levels).astype(np.int64), levels - 1)
+    else:
+        level = np.zeros(len(drawn.decade), np.int64)
+    count = np.bincount(level, minlength=levels)
+    total = np.stack([np.bincount(level, drawn.radiance[:, i], minlength=levels)
+                      for i in range(3)], axis=1)
+    mean = np.divide(total, count[:, None], out=np.zeros_like(total), where=count[:, None] > 0)
+    return level, 2.0 * mean
+
+
+def many_lights_mesh(spec: ManyLightsSpec, stem: str,
+                     levels: int = RADIANCE_LEVELS) -> tuple[str, dict[str, bytes]]:
+    """The scene with its lights as triangles of binary PLY meshes, one mesh per level of
+    radiance (radiance_levels), and the enclosing boxes one more: (the XML, {file name: PLY
+    bytes}), the names relative to the XML's folder. 10^6 lights are `levels` <shape>
+    elements and 49 MB of meshes.
+
+    The lights (light_triangles) are halves of the XML form's squares with twice the
+    radiance: the same power, where the XML form's radiance varies per light and the
+    mesh's per level. (A radiance per face is in the PLY format, and Mitsuba 3 reads
+    per-face `r g b` as the `face_color` mesh attribute, but Mitsuba 3.9.1 crashes
+    sampling an area emitter whose radiance is a `mesh_attribute` texture, so a mesh here
+    has one radiance.)"""
+    from manylights.scene.ply_writer import boxes_ply, triangles_ply
+    drawn = draw_lights(spec)
+    tris = light_triangles(spec, drawn)
+    level, radiance = radiance_levels(spec, drawn, levels)
+    out = scene_head(spec, int(drawn.occluded.sum()))
+    out.append(f'  <!-- {spec.lights} lights: the triangles of {mesh_file_name(stem, 0)} to '
+               f'{mesh_file_name(stem, levels - 1)}, one radiance each -->')
+    files = {}
+    for k in range(levels):
+        mine = level == k
+        if not mine.any():
+            continue
+        name = mesh_file_name(stem, k)
+        files[name] = triangles_ply(tris[mine])
+        r = radiance[k]
+        out.append(f'  <shape type="ply"><string name="filename" value="{name}"/>'
+                   f'<ref id="black"/><emitter type="area"><rgb name="radiance" '
+                   f'value="{r[0]:.9g} {r[1]:.9g} {r[2]:.9g}"/></emitter></shape>')
+    if drawn.occluded.any():
+        box = 1.5 * spec.side / 2
+        inside = drawn.centres[drawn.occluded]
+        name = mesh_file_name(stem, None)
+        files[name] = boxes_ply(inside - box, inside + box)
+        out.append(f'  <shape type="ply"><string name="filename" value="{name}"/>'
+                   f'<ref id="black"/></shape>')
+    out.append("</scene>")
+    return "\n".join(out) + "\n", files
 
 
 def add_command(subparsers) -> None:
@@ -215,6 +332,15 @@ def add_command(subparsers) -> None:
     g.add_argument("--door-height", type=float, default=None,
                    help=f"rooms layout: doorway height (default {rooms.door_height:g}; the "
                         f"room is {rooms.room_height:g} high)")
+    g.add_argument("--lights-as-mesh", action="store_true",
+                   help="write the lights as triangles of binary PLY meshes beside the scene "
+                        "(OUTPUT's stem + .lights-K.ply), one mesh per level of radiance, "
+                        "each light half of the square light with twice its radiance; for "
+                        "10^5 to 10^6 lights, which as XML elements load slowly (not with "
+                        "--layout rooms)")
+    g.add_argument("--radiance-levels", type=int, default=None,
+                   help=f"with --lights-as-mesh: the number of meshes, the powers' decades "
+                        f"cut into this many steps (default {RADIANCE_LEVELS})")
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--width", type=int, default=None, help="default 128; rooms 256")
     g.add_argument("--height", type=int, default=None, help="default 96; rooms 192")
@@ -224,19 +350,22 @@ def add_command(subparsers) -> None:
 
 
 _ROOMS_ONLY = ("rooms", "room_grid", "door_width", "door_height")
-_SCATTER_ONLY = ("lights", "decades", "total_light_area", "occluded")
+_SCATTER_ONLY = ("lights", "decades", "total_light_area", "occluded", "lights_as_mesh",
+                 "radiance_levels")
 
 
 def _flag(name: str) -> str:
     return "--" + name.replace("_", "-")
 
 
-def generated_xml(args) -> str:
-    """The scene the generate command's arguments describe; a flag that does not apply to
-    the chosen layout is refused rather than ignored."""
+def generated_scene(args, stem: str = "scene") -> tuple[str, dict[str, bytes]]:
+    """The scene the generate command's arguments describe, as its XML and the mesh files
+    it names ({file name relative to the XML: bytes}; none unless --lights-as-mesh), `stem`
+    the XML file's name without its suffix; a flag that does not apply to the chosen layout
+    is refused rather than ignored."""
     rooms = args.layout == "rooms"
     for name in _SCATTER_ONLY if rooms else _ROOMS_ONLY:
-        if getattr(args, name) is not None:
+        if getattr(args, name, None) not in (None, False):
             raise ManylightsError(f"{_flag(name)} does not apply to --layout {args.layout}")
     if rooms:
         from manylights.scene.rooms import RoomsSpec, rooms_xml
@@ -244,19 +373,37 @@ def generated_xml(args) -> str:
             ("rooms", "rooms"), ("grid", "room_grid"), ("door_width", "door_width"),
             ("door_height", "door_height"), ("light_size", "light_size"), ("width", "width"),
             ("height", "height")) if getattr(args, a) is not None}
-        return rooms_xml(RoomsSpec(seed=args.seed, spp=args.spp, **given))
+        return rooms_xml(RoomsSpec(seed=args.seed, spp=args.spp, **given)), {}
     given = {k: getattr(args, k) for k in ("lights", "decades", "light_size", "occluded",
                                            "width", "height")
              if getattr(args, k) is not None}
-    return many_lights_xml(ManyLightsSpec(seed=args.seed, spp=args.spp,
-                                          total_light_area=args.total_light_area,
-                                          layout=args.layout, **given))
+    spec = ManyLightsSpec(seed=args.seed, spp=args.spp, total_light_area=args.total_light_area,
+                          layout=args.layout, **given)
+    levels = getattr(args, "radiance_levels", None)
+    if getattr(args, "lights_as_mesh", False):
+        return many_lights_mesh(spec, stem, RADIANCE_LEVELS if levels is None else levels)
+    if levels is not None:
+        raise ManylightsError("--radiance-levels applies to --lights-as-mesh only")
+    return many_lights_xml(spec), {}
+
+
+def generated_xml(args) -> str:
+    """The XML of generated_scene (without its mesh files)."""
+    return generated_scene(args)[0]
 
 
 def cmd_generate(args) -> int:
+    from pathlib import Path
+
     from manylights.renderer.output import atomic_path
-    text = generated_xml(args)
-    with atomic_path(args.output) as tmp:
+    out = Path(args.output)
+    text, files = generated_scene(args, out.stem)
+    # The meshes first: the XML never names a file that is not there yet.
+    for name, data in files.items():
+        with atomic_path(out.parent / name) as tmp:
+            with open(tmp, "wb") as f:
+                f.write(data)
+    with atomic_path(out) as tmp:
         with open(tmp, "w", encoding="utf-8") as f:
             f.write(text)
     return 0
