@@ -384,7 +384,6 @@ def render_distributed(scene, options: RenderOptions | str = "uniform", client=N
     from manylights.renderer.loop import plain_passes, plain_result
     from manylights.renderer.program import render_program_spec
     from manylights.lights import registry
-    name = options if isinstance(options, str) else options.estimator
     if client is None:
         if cluster is None:
             raise ManylightsError("render_distributed needs a client or a cluster")

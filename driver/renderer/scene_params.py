@@ -12,6 +12,8 @@ provide is a KeyError naming it). COUNTERS declares what each work-item counts.
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 
 from manylights.accel.wide_bvh import (TRIANGLE_PACKET, WIDE_BVH_NODE, estimated_nodes,
@@ -101,6 +103,11 @@ def scene_view(names, macro: str = "SCENE_VIEW_PARAMS") -> Signature:
     unknown = names - set(SCENE_SIGNATURE.names)
     if unknown:
         raise KeyError(f"not scene parameters: {', '.join(sorted(unknown))}")
+    # A per-item buffer's Scene field is offset by scalars its expression names: they come too.
+    for p in SCENE_PARAMS:
+        if p.name in names and p.per_item is not None:
+            names |= {q.name for q in SCENE_PARAMS
+                      if not q.buffer and re.search(rf"\b{q.name}\b", p.per_item)}
     return Signature(macro, [p for p in SCENE_PARAMS if p.name in names])
 
 

@@ -19,7 +19,7 @@ from manylights.renderer.layout import scene_initialiser
 from manylights.renderer.options import RenderOptions
 from manylights.renderer.program import device_options, render_program_spec
 from manylights.renderer.records import light_records
-from manylights.renderer.scene_params import scene_view
+from manylights.renderer.scene_params import scene_scalars, scene_view
 from manylights.scene.model import LIGHT_PARALLELOGRAM, LIGHT_TRIANGLE, Lights, Scene, Sensor
 
 MIS_ESTIMATORS = sorted(n for n, e in estimators.REGISTRY.items() if e.mis)
@@ -95,6 +95,7 @@ def mis_weights(ctx, sc, estimator, points, us):
     k, j, n = len(points), len(us), len(sc.lights)
     values = {name: cl.Buffer(ctx, ro, hostbuf=np.ascontiguousarray(a))
               for name, a in structures.items()}
+    values.update({name: v for name, v in scene_scalars(sc).items() if name in view.names})
     values["lights"] = cl.Buffer(ctx, ro, hostbuf=light_records(sc.lights))
     values["num_lights"] = n
     values["cdf"] = cl.Buffer(ctx, mf.READ_WRITE,

@@ -180,7 +180,10 @@ def test_auto_estimators_every_pixel_equals_a_full_render_with_the_chosen_option
     rendered = (pilot["trial_samples"] + (W * H - kept) * 4
                 + sum(r["pixels"] * (r["spp"] - r["reused_pilot_spp"]) for r in res.regions))
     assert res.metadata["rendered_samples"] == rendered
-    assert abs(rendered - 10 * W * H) <= 0.03 * 10 * W * H
+    # Within the budget, short of it by less than one more sample per pixel of a region
+    # (allocate's counts are integers; which region's next step does not fit depends on the
+    # measured costs).
+    assert 0 <= 10 * W * H - rendered < max(r["pixels"] for r in res.regions)
     assert res.metadata["nonfinite_samples"] == 0
 
 
