@@ -16,10 +16,11 @@ LightChoice light_sampler_sample(const Scene *s, const ShadingPoint *sp, float2 
 float light_sampler_pmf(const Scene *s, const ShadingPoint *sp, int light);
 #endif
 #ifdef LIGHT_SAMPLER_OUTCOMES
-/* A sampler that learns is told each next-event sample's value v (0: blocked or dark), with
- * the work-item's counters (where it keeps how many it has recorded). */
-void light_sampler_outcome(const Scene *s, const ShadingPoint *sp, int light, float3 v,
-                           Counters *counters);
+/* A sampler that learns is told each next-event sample's light, the pmf it was chosen with
+ * and its value v (0: blocked or dark), with the work-item's counters (where it keeps how
+ * many it has recorded). */
+void light_sampler_outcome(const Scene *s, const ShadingPoint *sp, int light, float pmf,
+                           float3 v, Counters *counters);
 #endif
 
 #ifndef SHADOW_RAYS

@@ -52,8 +52,8 @@ float light_sampler_pmf(const Scene *s, const ShadingPoint *sp, int light)
  * atomics: the host adds the records up (manylights/lights/learner.py), in whatever order,
  * into the same integers. Past its learned_capacity slots a work-item only counts; the host
  * renders it again with room for all (learner.py). */
-void light_sampler_outcome(const Scene *s, const ShadingPoint *sp, int light, float3 v,
-                           Counters *counters)
+void light_sampler_outcome(const Scene *s, const ShadingPoint *sp, int light, float pmf,
+                           float3 v, Counters *counters)
 {
     if (!s->learned_records)
         return;
@@ -66,4 +66,10 @@ void light_sampler_outcome(const Scene *s, const ShadingPoint *sp, int light, fl
     uint code = learned_cell(s, sp->p, sp->n) * (uint)LEARNED_GROUPS + (uint)group;
     uint arrived = v.x > 0.0f || v.y > 0.0f || v.z > 0.0f ? 1u : 0u;
     s->learned_records[k] = code << 1 | arrived;
+    /* What the tables weigh a node by (manylights/lights/learned.py): the sample's estimate,
+     * and the tree's own pmf of its light over the pmf it was chosen with, by which the
+     * host recovers the tree's share of each node from samples the tables chose. */
+    float y = 0.2126f * v.x + 0.7152f * v.y + 0.0722f * v.z;
+    s->learned_values[2 * (size_t)k] = y;
+    s->learned_values[2 * (size_t)k + 1] = tree_sampler_pmf(s, sp, light, 0, 0) / pmf;
 }

@@ -17,7 +17,7 @@ float3 estimate_direct(const Scene *s, const ShadingPoint *sp, Rng *rng, Counter
         return (float3)(0.0f);
     float3 v = direct_from_light(s, sp, c.light, c.pmf, u_light, counters);
 #ifdef LIGHT_SAMPLER_OUTCOMES
-    light_sampler_outcome(s, sp, c.light, v, counters);
+    light_sampler_outcome(s, sp, c.light, c.pmf, v, counters);
 #endif
     return v;
 }

@@ -4,14 +4,18 @@ during the render from the shadow rays' outcomes (cl/lights/learned.cl samples w
 What is learned. Shading points are binned into cells of a hashed grid over position and the
 normal's dominant signed axis (the two faces of a wall fall in different cells). The lights
 are split into groups by a cut of the light tree (every node at depth `cut_depth`, and the
-leaves above it). For every (cell, group) the next-event samples whose light came from that
-group are counted, and those that brought light (the light sample had a value and its
-shadow ray was free): each sample leaves a record and the host counts them
-(manylights.lights.learner, which also holds a render's state). From these counts the host
-estimates, for every node of the tree down to the cut, the share of samples below it that
-arrive, v = (hits + 4) / (trials + 4) (a prior of four arrivals; an untried node keeps 1),
-and stores it per cell as a byte: the factor k / 255 on that node's importance, k at least
-LEARNED_FACTOR_MIN.
+leaves above it). Every next-event sample of the learning window leaves a record
+(manylights.lights.learner, which also holds a render's state): its (cell, group), whether
+its light arrived, its estimate (luminance) and the ratio of the tree's own pmf of its light
+to the pmf it was chosen with. From their sums the host estimates, for every node x of the
+tree down to the cut, what the lights below x bring to the cell per unit of the tree's
+probability of choosing below x, a_x (make_tables), and stores it per cell as a byte
+relative to the cell's largest: the factor k / 255 on that node's importance, k at least
+LEARNED_FACTOR_MIN. Weighing the tree by a_x sends its choices where the light comes from:
+it corrects both the importance bounds (which overrate a cluster of lights near the point)
+and visibility (a node whose samples were blocked brings nothing). The ratio makes the
+estimate right whatever tables chose the samples: the sum of ratios below x estimates how
+often the tree alone would have chosen below x.
 
 How it samples. Exactly as `tree`, with each node's importance down to the cut multiplied by
 its cell's factor: the descent spends fewer choices on the walls' other side and on lights
@@ -20,9 +24,10 @@ positive pmf keeps one (the estimator stays unbiased), and `pmf` retraces the ve
 weights, so sample and pmf agree bit for bit and MIS works. An untrained cell is the tree.
 
 Reproducibility. The table used for sample index s is made from the samples of indices below
-the largest power of two <= s (none for s = 0): updates at fixed indices 1, 2, 4, 8, ...,
-from integer counts, whose order of addition does not matter. So an image depends only on
-(scene, options, seed, spp), never on the pass size.
+the largest power of two <= s (none for s = 0): updates at fixed indices 1, 2, 4, 8, from
+sums taken in the records' own order (integer counts, and float64 sums of the float32
+values in record order). So an image depends only on (scene, options, seed, spp), never on
+the pass size.
 """
 
 from __future__ import annotations
@@ -38,10 +43,9 @@ from manylights.lights.tree import last_light_tree
 
 # Cells along the scene's longest side.
 GRID_RESOLUTION = 128
-# The prior of a node's share of samples that arrive: as if PRIOR_HITS samples had arrived
-# before any was counted, so that a few unlucky samples do not cut a node whose light mostly
-# arrives (a factor of 1 is the tree's own weight).
-PRIOR_HITS = 4.0
+# The prior of a node's factor: as if PRIOR_SAMPLES samples at the cell's mean had been
+# counted below it before any was, so that a few unlucky (or lucky) samples do not decide it.
+PRIOR_SAMPLES = 16.0
 
 
 @dataclass
@@ -162,23 +166,37 @@ def split_at_boundaries(sample0: int, count: int) -> list[tuple[int, int]]:
     return out
 
 
-def make_tables(trials: np.ndarray, hits: np.ndarray, layout: LearnedLayout) -> np.ndarray:
-    """(cells, MAX_NODES) uint8 factors from the per-(cell, group) counts: for each node
-    down to the cut, round(255 (hits + PRIOR_HITS) / (trials + PRIOR_HITS)) over the groups
-    below it, at least FACTOR_MIN; FACTOR_ONE (a factor of 1) past the layout's nodes."""
+def make_tables(value_sums: np.ndarray, ratio_sums: np.ndarray,
+                layout: LearnedLayout) -> np.ndarray:
+    """(cells, MAX_NODES) uint8 factors from the per-(cell, group) sums of the records'
+    estimates (value_sums) and of their ratios of the tree's pmf to the pmf they were chosen
+    with (ratio_sums). For each node x down to the cut, over the groups below it:
+
+        a_x = (sum of estimates + PRIOR m) / (sum of ratios + PRIOR),
+
+    m the cell's own (sum of estimates) / (sum of ratios). The sum of the estimates of the
+    samples below x estimates what the lights below x bring to the cell (C_x), that of the
+    ratios how often the tree alone would have chosen below x (P_x), so a_x ~ C_x / P_x:
+    weighing the tree's importance by it sends the choices where the light comes from, its
+    visibility included (a node whose samples were all blocked gets a small factor). PRIOR
+    pseudo-samples at the cell's mean keep a node of few samples near it. Stored relative to
+    the cell's largest, round(255 a_x / max a), at least FACTOR_MIN; a cell without samples,
+    or whose samples brought nothing, keeps FACTOR_ONE (the tree's own weights)."""
     g = layout.num_groups
-    trials = np.asarray(trials)[:, :g]
-    out = np.full((trials.shape[0], MAX_NODES), FACTOR_ONE, np.uint8)
-    # A cell without samples keeps the prior's factor, (0 + PRIOR) / (0 + PRIOR) = 1: only
-    # the cells with samples are computed.
-    touched = np.flatnonzero(trials.any(axis=1))
+    value_sums = np.asarray(value_sums, np.float64)[:, :g]
+    ratio_sums = np.asarray(ratio_sums, np.float64)[:, :g]
+    out = np.full((value_sums.shape[0], MAX_NODES), FACTOR_ONE, np.uint8)
+    # Only the cells that have samples and got light from them are computed.
+    touched = np.flatnonzero((value_sums.sum(axis=1) > 0) & (ratio_sums.sum(axis=1) > 0))
     if touched.size == 0:
         return out
     below = layout.node_groups.astype(np.float64)          # (nodes, G)
-    t = trials[touched].astype(np.float64) @ below.T       # (touched cells, nodes)
-    h = np.asarray(hits)[touched, :g].astype(np.float64) @ below.T
-    v = (h + PRIOR_HITS) / (t + PRIOR_HITS)
-    out[touched, :layout.num_nodes] = np.clip(np.rint(v * FACTOR_ONE), FACTOR_MIN, FACTOR_ONE)
+    c = value_sums[touched] @ below.T                      # (touched cells, nodes)
+    p = ratio_sums[touched] @ below.T
+    m = c[:, :1] / p[:, :1]                                # node 0 is the root: every group
+    a = (c + PRIOR_SAMPLES * m) / (p + PRIOR_SAMPLES)
+    rel = a / a.max(axis=1, keepdims=True)
+    out[touched, :layout.num_nodes] = np.clip(np.rint(rel * FACTOR_ONE), FACTOR_MIN, FACTOR_ONE)
     return out
 
 
@@ -209,4 +227,5 @@ def layout_buffers(lay: LearnedLayout) -> dict[str, np.ndarray]:
     group = lay.light_group if len(lay.light_group) else np.full(1, -1, np.int32)
     return {"learned_light_group": group, "learned_grid": lay.grid,
             "learned_table": np.full((1, MAX_NODES), FACTOR_ONE, np.uint8),
-            "learned_records": np.zeros(1, np.uint32)}
+            "learned_records": np.zeros(1, np.uint32),
+            "learned_values": np.zeros(2, np.float32)}

@@ -35,8 +35,10 @@ from manylights.constants import (LEARNED_CELLS as CELLS, LEARNED_FACTOR_ONE as 
                                   LEARNED_UNTIL)
 from manylights.lights.learned import LearnedLayout, make_tables
 
-# A launch's records at most (4 bytes each): bounds the learning window's device memory.
+# A launch's records at most: bounds the learning window's device memory. A record is a
+# uint code and two floats.
 RECORD_BUDGET_BYTES = 16 << 20
+RECORD_BYTES = 12
 # Vertices past rr_depth that an unbounded path's share of records allows for. Russian
 # roulette keeps a path at a vertex with about its throughput's probability (at most 0.95),
 # so longer paths are rare unless the albedos are near 1; a work-item whose samples had more
@@ -61,6 +63,19 @@ def outcomes_per_sample(integrator: str, max_depth: int, rr_depth: int,
     else:
         vertices = rr_depth + UNBOUNDED_PATH_EXTRA
     return vertices * shadow_rays
+
+
+def sum_values(rows: np.ndarray, codes: np.ndarray, values: np.ndarray):
+    """Per-(cell, group) float64 sums of records' values ((n, 2): estimate, ratio), added in
+    one canonical order whatever launches brought them: by work-item (`rows`, stably, so a
+    work-item's records stay in sample order). Float sums depend on their order; this one
+    depends only on the samples, so the tables do not depend on the pass size."""
+    order = np.argsort(rows, kind="stable")
+    code = codes[order] >> 1
+    v = values[order].astype(np.float64)
+    n = CELLS * MAX_GROUPS
+    return (np.bincount(code, weights=v[:, 0], minlength=n),
+            np.bincount(code, weights=v[:, 1], minlength=n))
 
 
 def count_records(records: np.ndarray, used: np.ndarray) -> np.ndarray:
@@ -100,7 +115,14 @@ class Learner:
         self.table = cl.Buffer(self.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR,
                                hostbuf=np.full((CELLS, MAX_NODES), FACTOR_ONE, np.uint8))
         self.counts = np.zeros(CODES, np.int64)     # of each record code so far
-        self._records = None        # the record buffer, kept between launches while learning
+        # Per (cell, group), in float64: the records' estimates, and their ratios of the
+        # tree's pmf to the pmf they were chosen with (learned.make_tables).
+        self.value_sums = np.zeros(CELLS * MAX_GROUPS)
+        self.ratio_sums = np.zeros(CELLS * MAX_GROUPS)
+        # The records of the tables' current window not yet summed: (work-item, code,
+        # values), summed in sum_values' order when the window ends.
+        self.pending = []
+        self._records = None        # the record buffers, kept between launches while learning
 
     @property
     def nbytes(self) -> int:
@@ -120,15 +142,18 @@ class Learner:
             self._records = None        # the render has stopped learning: freed
             return Recording(self, 0, max(items, 1), None)
         cap = count * self.per_sample if capacity is None else capacity
-        per_launch = max(1, min(items, (RECORD_BUDGET_BYTES // 4) // cap))
-        return Recording(self, cap, per_launch, self._record_buffer(4 * cap * per_launch))
+        per_launch = max(1, min(items, (RECORD_BUDGET_BYTES // RECORD_BYTES) // cap))
+        return Recording(self, cap, per_launch, *self._record_buffers(cap * per_launch))
 
-    def _record_buffer(self, nbytes: int):
+    def _record_buffers(self, records: int):
+        """The code buffer (4 bytes a record) and the values buffer (8 bytes a record)."""
         import pyopencl as cl
-        if self._records is None or self._records.size < nbytes:
+        if self._records is None or self._records[0].size < 4 * records:
             self._records = None
-            self._records = cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY, nbytes)
-            self.records_peak_bytes = max(self.records_peak_bytes, nbytes)
+            mf = cl.mem_flags
+            self._records = (cl.Buffer(self.ctx, mf.WRITE_ONLY, 4 * records),
+                             cl.Buffer(self.ctx, mf.WRITE_ONLY, 8 * records))
+            self.records_peak_bytes = max(self.records_peak_bytes, RECORD_BYTES * records)
         return self._records
 
     @property
@@ -149,13 +174,27 @@ class Learner:
         if at <= self.made_at:
             return
         t0 = time.perf_counter()
+        self._sum_pending()
         trials = self.trials
-        tables = make_tables(trials, self.hits, self.layout)
+        tables = make_tables(self.value_sums.reshape(CELLS, MAX_GROUPS),
+                             self.ratio_sums.reshape(CELLS, MAX_GROUPS), self.layout)
         cl.enqueue_copy(self.queue, self.table, tables)
         self.queue.finish()
         self.made_at = at
         self.updates.append(Update(at, int(np.count_nonzero(trials.any(axis=1))),
                                    time.perf_counter() - t0))
+
+    def _pending_arrays(self):
+        if not self.pending:
+            return np.zeros(0, np.int64), np.zeros(0, np.uint32), np.zeros((0, 2), np.float32)
+        return tuple(np.concatenate(a) for a in zip(*self.pending))
+
+    def _sum_pending(self) -> None:
+        if self.pending:
+            v, r = sum_values(*self._pending_arrays())
+            self.value_sums += v
+            self.ratio_sums += r
+            self.pending = []
 
     def state(self) -> dict[str, np.ndarray]:
         """The tables in use, the counts so far and the index the tables were made at: what
@@ -165,14 +204,24 @@ class Learner:
         cl.enqueue_copy(self.queue, table, self.table)
         self.queue.finish()
         return {"table": table, "trials": self.trials, "hits": self.hits,
+                "value_sums": self.value_sums.reshape(CELLS, MAX_GROUPS).copy(),
+                "ratio_sums": self.ratio_sums.reshape(CELLS, MAX_GROUPS).copy(),
+                **dict(zip(("pending_items", "pending_codes", "pending_values"),
+                           self._pending_arrays())),
                 "made_at": np.int64(self.made_at)}
 
     def restore(self, state: dict) -> None:
         """Go on from a state() of the same render."""
         import pyopencl as cl
         shapes = {"table": (CELLS, MAX_NODES), "trials": (CELLS, MAX_GROUPS),
-                  "hits": (CELLS, MAX_GROUPS)}
+                  "hits": (CELLS, MAX_GROUPS), "value_sums": (CELLS, MAX_GROUPS),
+                  "ratio_sums": (CELLS, MAX_GROUPS)}
+        for k in ("pending_items", "pending_codes", "pending_values"):
+            if k not in state:
+                raise ValueError(f"learned state: no {k}")
         for k, shape in shapes.items():
+            if k not in state:
+                raise ValueError(f"learned state: no {k}")
             a = np.asarray(state[k])
             if a.shape != shape:
                 raise ValueError(f"learned state {k}: shape {a.shape}, expected {shape}")
@@ -183,6 +232,11 @@ class Learner:
         per = self.counts.reshape(CELLS, MAX_GROUPS, 2)
         per[..., 1] = hits
         per[..., 0] = (trials - hits) % 2**32   # the misses, as the uint32 counts give them
+        self.value_sums[:] = np.asarray(state["value_sums"], np.float64).ravel()
+        self.ratio_sums[:] = np.asarray(state["ratio_sums"], np.float64).ravel()
+        self.pending = [(np.asarray(state["pending_items"], np.int64),
+                         np.asarray(state["pending_codes"], np.uint32),
+                         np.asarray(state["pending_values"], np.float32).reshape(-1, 2))]
         self.made_at = int(state["made_at"])
 
     def record(self) -> dict:
@@ -207,13 +261,20 @@ class Recording:
     capacity: int
     per_launch: int
     buffer: object
+    values: object = None
+    # The pass's work-item of each launched item, where a launch covers a subset of them
+    # (rendered again); None: the identity.
+    item_rows: np.ndarray | None = None
+    # Keep the records for the window's ordered sum (a plain pass), or add them up at once
+    # (a pass of per-item sample ranges, whose samples no table is made from in order).
+    defer: bool = True
     overflow: list = field(default_factory=list)    # (item indices, records each needed)
     counted: int = 0                                # records counted
 
     @property
     def args(self) -> dict:
         return {"learned_table": self.learner.table, "learned_records": self.buffer,
-                "learned_capacity": self.capacity}
+                "learned_values": self.values, "learned_capacity": self.capacity}
 
     def collect(self, item0: int, items: int, event, counters_buf, counter: int,
                 counters_per_item: int) -> None:
@@ -230,6 +291,8 @@ class Recording:
         cl.enqueue_copy(queue, counters, counters_buf, src_offset=4 * counters_per_item * item0)
         records = np.empty((items, self.capacity), np.uint32)
         cl.enqueue_copy(queue, records, self.buffer)
+        values = np.empty((items, self.capacity, 2), np.float32)
+        cl.enqueue_copy(queue, values, self.values)
         used = counters[:, counter].astype(np.int64)
         over = used > self.capacity
         if over.any():
@@ -237,6 +300,17 @@ class Recording:
             self.learner.rendered_again += int(np.count_nonzero(over))
             used[over] = 0              # counted when they are rendered again
         self.learner.counts += count_records(records, used)
+        valid = np.arange(self.capacity) < used[:, None]
+        rows = item0 + np.arange(items)
+        if self.item_rows is not None:
+            rows = self.item_rows[rows]
+        batch = (np.repeat(rows.astype(np.int64), used), records[valid], values[valid])
+        if self.defer:
+            self.learner.pending.append(batch)
+        else:
+            v, r = sum_values(*batch)
+            self.learner.value_sums += v
+            self.learner.ratio_sums += r
         self.counted += int(used.sum())
         self.learner.count_seconds += time.perf_counter() - t0
 

@@ -98,7 +98,11 @@ LEARNED = LightStructure(
              buffer("learned_records", "uint", "while the render learns: this work-item's "
                     "next-event outcomes, learned_capacity of them at most (NULL otherwise)",
                     writable=True, per_item="learned_capacity",
-                    count=lambda t, n: RECORD_BUDGET_BYTES // 4)),
+                    count=lambda t, n: RECORD_BUDGET_BYTES // 12),
+             buffer("learned_values", "float", "while the render learns: each record's "
+                    "estimate (luminance) and the ratio of the tree's pmf of its light to the "
+                    "pmf it was chosen with", writable=True, per_item="2 * learned_capacity",
+                    count=lambda t, n: RECORD_BUDGET_BYTES // 6)),
     build=_build_learned,
     # The tables' making: the counts (kept on the host) and their float64 sums over each
     # node's groups.

@@ -373,6 +373,7 @@ class Renderer:
         ranges_buf = self._ranges_buffer(
             None if ranges is None else np.ascontiguousarray(ranges, np.uint32)[idx], m)
         again = recording.learner.recording(True, count, m, capacity=int(need.max()))
+        again.item_rows = idx
         mf = cl.mem_flags
         counters_buf = cl.Buffer(self.ctx, mf.WRITE_ONLY, 4 * len(COUNTERS) * m)
         outputs = {"out": cl.Buffer(self.ctx, mf.WRITE_ONLY, 12 * count * m),
@@ -429,7 +430,9 @@ class Renderer:
         self.last_learner = learner
         n = self.num_pixels if pixels is None else len(pixels)
         if ranges is not None:
-            yield sample0, count, learner.recording(True, count, n)
+            rec = learner.recording(True, count, n)
+            rec.defer = False
+            yield sample0, count, rec
             return
         for s0, c in split_at_boundaries(sample0, count):
             learner.prepare(s0)

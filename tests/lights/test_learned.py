@@ -61,34 +61,38 @@ def test_cut_partitions_the_lights(n):
             assert np.array_equal(lay.node_groups[x], lay.node_groups[c] | lay.node_groups[c + 1])
 
 
-def test_tables_from_counts():
+def test_tables_from_sums():
+    """The factors from the sums of the records' estimates and pmf ratios: a_x = (C_x + prior
+    m) / (P_x + prior), relative to the cell's largest, at least the floor."""
     tree = build_light_tree(random_lights(300, seed=3))
     lay = learned.build_layout(tree, [-5, -5, -5], [5, 5, 5], cells=8)
     g = lay.num_groups
-    trials = np.zeros((8, learned.MAX_GROUPS), np.uint32)
-    hits = np.zeros_like(trials)
-    trials[1, :g] = 100                       # cell 1: every group tried, none arrives
-    trials[2, :g] = 100
-    hits[2, :g] = 100                         # cell 2: all arrive
-    trials[3, 0] = 9                          # cell 3: group 0 tried 9 times, 4 arrived
-    hits[3, 0] = 4
-    t = learned.make_tables(trials, hits, lay)
+    values = np.zeros((8, learned.MAX_GROUPS))
+    ratios = np.zeros_like(values)
+    ratios[1, :g] = 100                       # cell 1: every group tried, nothing arrived
+    values[2, :g], ratios[2, :g] = 50.0, 100  # cell 2: every group alike
+    values[3, 0], ratios[3, 0] = 90.0, 9.0    # cell 3: group 0 brings 10 a sample,
+    values[3, 1:g], ratios[3, 1:g] = 1.0, 10.0  # the others 0.1
+    t = learned.make_tables(values, ratios, lay)
     assert t.shape == (8, LEARNED_NODES) and t.dtype == np.uint8
-    # Past the layout's nodes, and everywhere in an untried cell: a factor of 1.
+    # Past the layout's nodes, in an untried cell and in one that got no light: a factor 1.
     assert np.all(t[:, lay.num_nodes:] == LEARNED_FACTOR_ONE)
-    assert np.all(t[0] == LEARNED_FACTOR_ONE)
-    # Nothing arrives: the floor, never 0. Everything arrives: 1.
-    assert np.all(t[1, :lay.num_nodes] == LEARNED_FACTOR_MIN)
+    assert np.all(t[0] == LEARNED_FACTOR_ONE) and np.all(t[1] == LEARNED_FACTOR_ONE)
     assert np.all(t[2, :lay.num_nodes] == LEARNED_FACTOR_ONE)
-    # (4 + prior) / (9 + prior) at group 0's node and every ancestor (they hold only those
-    # counts).
+    # Cell 3, against a direct computation over each node's groups.
+    below = lay.node_groups.astype(np.float64)
+    c, p = below @ values[3, :g], below @ ratios[3, :g]
+    m = c[0] / p[0]
+    a = (c + learned.PRIOR_SAMPLES * m) / (p + learned.PRIOR_SAMPLES)
+    want = np.clip(np.rint(a / a.max() * LEARNED_FACTOR_ONE), LEARNED_FACTOR_MIN,
+                   LEARNED_FACTOR_ONE)
+    np.testing.assert_array_equal(t[3, :lay.num_nodes], want)
+    # Group 0's node, which brings 100 times the others' light a sample, has the largest
+    # factor; a node without group 0 below it a much smaller one.
     x = lay.group_node[0]
-    above = np.flatnonzero(lay.node_groups[:, 0])
-    assert x in above and 0 in above
-    v = (4 + learned.PRIOR_HITS) / (9 + learned.PRIOR_HITS)
-    assert np.all(t[3, above] == round(v * LEARNED_FACTOR_ONE))
-    others = np.setdiff1d(np.arange(lay.num_nodes), above)
-    assert np.all(t[3, others] == LEARNED_FACTOR_ONE)
+    assert t[3, x] == LEARNED_FACTOR_ONE
+    others = np.flatnonzero(~lay.node_groups[:, 0])
+    assert others.size and np.all(t[3, others] < LEARNED_FACTOR_ONE // 2)
 
 
 def test_schedule_cuts_passes_at_powers_of_two_until_learning_stops():

@@ -121,3 +121,34 @@ def test_nothing_is_recorded_after_the_window(rooms):
     b = render(rooms, opts, spp=4 * LEARNED_UNTIL, seed=4, renderer=r).accumulator.learned
     assert np.array_equal(a["trials"], b["trials"]) and np.array_equal(a["hits"], b["hits"])
     assert r.last_learner._records is None        # the record buffer is freed
+
+
+def test_value_sums_are_the_estimates_and_the_tree_ratios(rooms):
+    """With direct lighting, one shadow ray, no MIS and the emitters hidden, a pixel's
+    sample is its next-event estimate: the records' summed estimates are the image's summed
+    luminance. At sample 0 the tables are untrained (every factor 1), so each record's ratio
+    of the tree's pmf to the pmf it was chosen with is 1 (to float32 rounding of the
+    factor 255 / 255)."""
+    opts = RenderOptions("learned", mis=False)
+    r = DeviceScene(rooms).renderer(opts)
+    res = render(rooms, opts, spp=1, seed=6, renderer=r)
+    st = res.accumulator.learned
+    lum = res.mean.reshape(-1, 3) @ np.array([0.2126, 0.7152, 0.0722])
+    assert lum.sum() > 0
+    values, ratios = summed(st)
+    np.testing.assert_allclose(values.sum(), lum.sum(), rtol=1e-5)
+    trials = st["trials"].astype(np.float64).ravel()
+    np.testing.assert_allclose(ratios, trials, rtol=1e-5, atol=0)
+    # Later samples are chosen by trained tables: their ratios differ from 1.
+    res8 = render(rooms, opts, spp=LEARNED_UNTIL, seed=6, renderer=r)
+    st8 = res8.accumulator.learned
+    t8 = st8["trials"].astype(np.float64).ravel()
+    assert np.abs(summed(st8)[1] - t8).max() > 0.01 * t8.max()
+
+
+def summed(state):
+    """A learned state's value and ratio sums per (cell, group), its window's pending
+    records included."""
+    v, r = learner.sum_values(state["pending_items"], state["pending_codes"],
+                              state["pending_values"])
+    return state["value_sums"].ravel() + v, state["ratio_sums"].ravel() + r
