@@ -59,6 +59,10 @@ class LearnedLayout:
     cells: int
     # (8,) float32: the grid's origin (x, y, z), 1 / cell size, num_nodes, 0, 0, 0
     grid: np.ndarray
+    # (num_nodes,) int64: a group node's group, else -1; and an interior node's first child
+    # (the second is the next node), else -1. Children come after their parents.
+    node_group: np.ndarray | None = None
+    node_child: np.ndarray | None = None
 
     @property
     def num_groups(self) -> int:
@@ -136,7 +140,10 @@ def build_layout(tree, bounds_min, bounds_max, max_groups: int = MAX_GROUPS,
     extent = float(np.max(hi - lo)) if np.all(np.isfinite(hi - lo)) else 0.0
     cell = extent / resolution if extent > 0 else 1.0
     grid = np.array([lo[0], lo[1], lo[2], 1.0 / cell, num_nodes, 0, 0, 0], np.float32)
-    return LearnedLayout(cut, num_nodes, group_node, light_group, node_groups, cells, grid)
+    node_child = np.where((depths[:num_nodes] < cut) & ~is_leaf[:num_nodes],
+                          child[:num_nodes], -1)
+    return LearnedLayout(cut, num_nodes, group_node, light_group, node_groups, cells, grid,
+                         group_of_node[:num_nodes], node_child)
 
 
 def learning_boundaries(spp: int) -> list[int]:
@@ -190,13 +197,27 @@ def make_tables(value_sums: np.ndarray, ratio_sums: np.ndarray,
     touched = np.flatnonzero((value_sums.sum(axis=1) > 0) & (ratio_sums.sum(axis=1) > 0))
     if touched.size == 0:
         return out
-    below = layout.node_groups.astype(np.float64)          # (nodes, G)
-    c = value_sums[touched] @ below.T                      # (touched cells, nodes)
-    p = ratio_sums[touched] @ below.T
-    m = c[:, :1] / p[:, :1]                                # node 0 is the root: every group
-    a = (c + PRIOR_SAMPLES * m) / (p + PRIOR_SAMPLES)
-    rel = a / a.max(axis=1, keepdims=True)
-    out[touched, :layout.num_nodes] = np.clip(np.rint(rel * FACTOR_ONE), FACTOR_MIN, FACTOR_ONE)
+    c, p = node_sums(value_sums[touched], layout), node_sums(ratio_sums[touched], layout)
+    m = c[0] / p[0]                                        # node 0 is the root: every group
+    a = (c + PRIOR_SAMPLES * m) / (p + PRIOR_SAMPLES)      # (nodes, touched cells)
+    rel = a / a.max(axis=0)
+    out[touched, :layout.num_nodes] = np.clip(np.rint(rel * FACTOR_ONE), FACTOR_MIN,
+                                              FACTOR_ONE).T
+    return out
+
+
+def node_sums(group_sums: np.ndarray, layout: LearnedLayout) -> np.ndarray:
+    """(nodes, cells) sums over each node's groups of (cells, G) per-group sums, bottom-up,
+    a parent the sum of its two children: elementwise float64 additions in a fixed order
+    (a matrix product's order depends on the BLAS), so the same tables on every machine."""
+    out = np.empty((layout.num_nodes, group_sums.shape[0]))
+    for x in range(layout.num_nodes - 1, -1, -1):
+        g = layout.node_group[x]
+        if g >= 0:
+            out[x] = group_sums[:, g]
+        else:
+            a = layout.node_child[x]
+            np.add(out[a], out[a + 1], out=out[x])
     return out
 
 
