@@ -16,11 +16,15 @@ LightChoice light_sampler_sample(const Scene *s, const ShadingPoint *sp, float2 
 float light_sampler_pmf(const Scene *s, const ShadingPoint *sp, int light);
 #endif
 #ifdef LIGHT_SAMPLER_OUTCOMES
-/* A sampler that learns is told each next-event sample's light, the pmf it was chosen with
- * and its value v (0: blocked or dark), with the work-item's counters (where it keeps how
- * many it has recorded). */
+/* A sampler that learns chooses by light_sampler_sample_learning, which also gives a
+ * reference pmf of the choice it wants back (for learned, the tree's own), and is told each
+ * next-event sample's light, the pmf it was chosen with, that reference pmf and its value v
+ * (0: blocked or dark), with the work-item's counters (where it keeps how many it has
+ * recorded). */
+LightChoice light_sampler_sample_learning(const Scene *s, const ShadingPoint *sp, float2 u,
+                                          float *reference_pmf);
 void light_sampler_outcome(const Scene *s, const ShadingPoint *sp, int light, float pmf,
-                           float3 v, Counters *counters);
+                           float reference_pmf, float3 v, Counters *counters);
 #endif
 
 #ifndef SHADOW_RAYS

@@ -37,7 +37,16 @@ inline int learned_num_factored(const Scene *s)
 LightChoice light_sampler_sample(const Scene *s, const ShadingPoint *sp, float2 u)
 {
     return tree_sampler_sample(s, sp, u, learned_factors(s, learned_cell(s, sp->p, sp->n)),
-                       learned_num_factored(s));
+                               learned_num_factored(s), 0);
+}
+
+/* The same choice and, while the render learns, the tree's own pmf of it (for the
+ * outcome's record: the descent computes it alongside). */
+LightChoice light_sampler_sample_learning(const Scene *s, const ShadingPoint *sp, float2 u,
+                                          float *reference_pmf)
+{
+    return tree_sampler_sample(s, sp, u, learned_factors(s, learned_cell(s, sp->p, sp->n)),
+                               learned_num_factored(s), s->learned_records ? reference_pmf : 0);
 }
 
 float light_sampler_pmf(const Scene *s, const ShadingPoint *sp, int light)
@@ -53,7 +62,7 @@ float light_sampler_pmf(const Scene *s, const ShadingPoint *sp, int light)
  * into the same integers. Past its learned_capacity slots a work-item only counts; the host
  * renders it again with room for all (learner.py). */
 void light_sampler_outcome(const Scene *s, const ShadingPoint *sp, int light, float pmf,
-                           float3 v, Counters *counters)
+                           float reference_pmf, float3 v, Counters *counters)
 {
     if (!s->learned_records)
         return;
@@ -71,5 +80,5 @@ void light_sampler_outcome(const Scene *s, const ShadingPoint *sp, int light, fl
      * host recovers the tree's share of each node from samples the tables chose. */
     float y = 0.2126f * v.x + 0.7152f * v.y + 0.0722f * v.z;
     s->learned_values[2 * (size_t)k] = y;
-    s->learned_values[2 * (size_t)k + 1] = tree_sampler_pmf(s, sp, light, 0, 0) / pmf;
+    s->learned_values[2 * (size_t)k + 1] = reference_pmf / pmf;
 }

@@ -6,7 +6,7 @@
 
 LightChoice light_sampler_sample(const Scene *s, const ShadingPoint *sp, float2 u)
 {
-    return tree_sampler_sample(s, sp, u, 0, 0);
+    return tree_sampler_sample(s, sp, u, 0, 0, 0);
 }
 
 float light_sampler_pmf(const Scene *s, const ShadingPoint *sp, int light)

@@ -235,13 +235,14 @@ inline TreeSplit tree_split(float wa, float wb, float pa, float pb)
 
 /* One step of two levels below the interior node `node`: its children A = first and
  * B = first + 1, the four lanes (A's children, or A twice if A is a leaf; B's likewise) and
- * their importances. */
+ * their importances (imp: the weights the descent uses; raw: the tree's own, before any
+ * learned factors). */
 typedef struct {
     int first;
     int a_leaf, b_leaf;
     float phi_a, phi_b;
     int4 lane;
-    float4 imp, phi;
+    float4 imp, raw, phi;
 } TreeStep;
 
 inline TreeStep tree_step(global const LightTreeNode *tree, const TreeFrame *f,
@@ -259,6 +260,7 @@ inline TreeStep tree_step(global const LightTreeNode *tree, const TreeFrame *f,
     t.lane = (int4)(a0, t.a_leaf ? a0 : a0 + 1, b0, t.b_leaf ? b0 : b0 + 1);
     TreeBounds4 bounds = tree_bounds4(tree, f, t.lane);
     t.imp = tree_importance4(&bounds, sp->p, sp->n, f->magnitude);
+    t.raw = t.imp;
     t.phi = bounds.phi;
     if (factors) {
         /* The learned estimator's factors on the nodes 0 .. num_factored - 1 (a factor k /
@@ -275,20 +277,27 @@ inline TreeStep tree_step(global const LightTreeNode *tree, const TreeFrame *f,
     return t;
 }
 
-/* The first choice of a step: A against B, each weighed by its children's importances. */
-inline TreeSplit tree_step_split(const TreeStep *t)
+/* The first choice of a step: A against B, each weighed by its children's importances
+ * (imp: the step's imp or raw). */
+inline TreeSplit tree_step_split(const TreeStep *t, float4 imp)
 {
-    float wa = t->a_leaf ? t->imp.x : t->imp.x + t->imp.y;
-    float wb = t->b_leaf ? t->imp.z : t->imp.z + t->imp.w;
+    float wa = t->a_leaf ? imp.x : imp.x + imp.y;
+    float wb = t->b_leaf ? imp.z : imp.z + imp.w;
     return tree_split(wa, wb, t->phi_a, t->phi_b);
 }
 
 /* The second choice, within the interior child `side` (0: A, 1: B) taken by the first. */
-inline TreeSplit tree_step_split_within(const TreeStep *t, int side)
+inline TreeSplit tree_step_split_within(const TreeStep *t, float4 imp, int side)
 {
-    float2 w = side ? t->imp.zw : t->imp.xy;
+    float2 w = side ? imp.zw : imp.xy;
     float2 p = side ? t->phi.zw : t->phi.xy;
     return tree_split(w.x, w.y, p.x, p.y);
+}
+
+/* The probability of taking `side` (0: the first child) at a split. */
+inline float tree_taken(TreeSplit t, int side)
+{
+    return side == t.small ? t.q : 1.0f - t.q;
 }
 
 /* Can any light contribute at all: a tree with a light of positive power, and the root's
@@ -303,26 +312,33 @@ inline bool tree_root_usable(const Scene *s, const TreeFrame *f, const ShadingPo
 
 /* The descent from `node` at (even) `depth` down to a leaf or to depth `stop`; the choices'
  * probabilities multiply *pmf. `factors` (NULL for none): the learned estimator's factors on
- * the importances of nodes 0 .. num_factored - 1. */
+ * the importances of nodes 0 .. num_factored - 1; `tree_pmf` (NULL: not wanted) is then
+ * multiplied by the probabilities the tree's own weights give the same choices, which
+ * tree_retrace without factors computes alike. */
 inline int tree_descend(global const LightTreeNode *tree, const TreeFrame *fr,
                         const ShadingPoint *sp, int node,
                         int depth, int stop, FixedUniform *f, float *pmf,
-                        global const uchar *factors, int num_factored)
+                        global const uchar *factors, int num_factored, float *tree_pmf)
 {
     while (depth < stop && !tree_is_leaf(&tree[node])) {
         TreeStep st = tree_step(tree, fr, sp, node, factors, num_factored);
-        TreeSplit t = tree_step_split(&st);
+        TreeSplit t = tree_step_split(&st, st.imp);
         bool to_small = fixed_choose(f, t.q);
         *pmf *= to_small ? t.q : 1.0f - t.q;
         int side = to_small ? t.small : 1 - t.small;
+        if (tree_pmf)
+            *tree_pmf *= tree_taken(tree_step_split(&st, st.raw), side);
         node = st.first + side;
         ++depth;
         if (side ? st.b_leaf : st.a_leaf)
             break;
-        t = tree_step_split_within(&st, side);
+        t = tree_step_split_within(&st, st.imp, side);
         to_small = fixed_choose(f, t.q);
         *pmf *= to_small ? t.q : 1.0f - t.q;
-        node = (side ? st.lane.z : st.lane.x) + (to_small ? t.small : 1 - t.small);
+        int bit = to_small ? t.small : 1 - t.small;
+        if (tree_pmf)
+            *tree_pmf *= tree_taken(tree_step_split_within(&st, st.raw, side), bit);
+        node = (side ? st.lane.z : st.lane.x) + bit;
         ++depth;
     }
     return node;
@@ -336,14 +352,14 @@ inline int tree_retrace(global const LightTreeNode *tree, const TreeFrame *fr,
 {
     while (depth < stop && !tree_is_leaf(&tree[node])) {
         TreeStep st = tree_step(tree, fr, sp, node, factors, num_factored);
-        TreeSplit t = tree_step_split(&st);
+        TreeSplit t = tree_step_split(&st, st.imp);
         int side = (int)((trail >> depth) & 1ul);
         *pmf *= side == t.small ? t.q : 1.0f - t.q;
         node = st.first + side;
         ++depth;
         if (side ? st.b_leaf : st.a_leaf)
             break;
-        t = tree_step_split_within(&st, side);
+        t = tree_step_split_within(&st, st.imp, side);
         int bit = (int)((trail >> depth) & 1ul);
         *pmf *= bit == t.small ? t.q : 1.0f - t.q;
         node = (side ? st.lane.z : st.lane.x) + bit;
@@ -353,9 +369,12 @@ inline int tree_retrace(global const LightTreeNode *tree, const TreeFrame *fr,
 }
 
 /* The tree's sample and pmf (tree_sampler_sample, tree_sampler_pmf), with the importances of
- * nodes 0 .. num_factored - 1 multiplied by `factors` (NULL: the tree's own weights). */
+ * nodes 0 .. num_factored - 1 multiplied by `factors` (NULL: the tree's own weights).
+ * `tree_pmf` (NULL: not wanted): set to the pmf of the chosen light by the tree's own
+ * weights (tree_descend). */
 inline LightChoice tree_sampler_sample(const Scene *s, const ShadingPoint *sp, float2 u,
-                                       global const uchar *factors, int num_factored)
+                                       global const uchar *factors, int num_factored,
+                                       float *tree_pmf)
 {
     LightChoice c;
     c.light = NO_LIGHT;
@@ -366,7 +385,10 @@ inline LightChoice tree_sampler_sample(const Scene *s, const ShadingPoint *sp, f
     global const LightTreeNode *tree = s->tree;
     FixedUniform f = fixed_uniform(u);
     float pmf = 1.0f;
-    int node = tree_descend(tree, &fr, sp, 0, 0, TREE_MAX_DEPTH, &f, &pmf, factors, num_factored);
+    if (tree_pmf)
+        *tree_pmf = 1.0f;
+    int node = tree_descend(tree, &fr, sp, 0, 0, TREE_MAX_DEPTH, &f, &pmf, factors, num_factored,
+                            tree_pmf);
     if (!tree_is_leaf(&tree[node]))           /* cannot happen: the depth is at most 63 */
         return c;
     c.light = tree_leaf_light(&tree[node]);
