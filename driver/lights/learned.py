@@ -194,15 +194,18 @@ def make_tables(value_sums: np.ndarray, ratio_sums: np.ndarray,
     ratio_sums = np.asarray(ratio_sums, np.float64)[:, :g]
     out = np.full((value_sums.shape[0], MAX_NODES), FACTOR_ONE, np.uint8)
     # Only the cells that have samples and got light from them are computed.
-    touched = np.flatnonzero((value_sums.sum(axis=1) > 0) & (ratio_sums.sum(axis=1) > 0))
+    touched = np.flatnonzero(ratio_sums.any(axis=1))
+    c, p = node_sums(value_sums[touched], layout), node_sums(ratio_sums[touched], layout)
+    lit = c[0] > 0                                         # node 0 is the root: every group
+    touched, c, p = touched[lit], c[:, lit], p[:, lit]
     if touched.size == 0:
         return out
-    c, p = node_sums(value_sums[touched], layout), node_sums(ratio_sums[touched], layout)
-    m = c[0] / p[0]                                        # node 0 is the root: every group
+    m = c[0] / p[0]
     a = (c + PRIOR_SAMPLES * m) / (p + PRIOR_SAMPLES)      # (nodes, touched cells)
-    rel = a / a.max(axis=0)
-    out[touched, :layout.num_nodes] = np.clip(np.rint(rel * FACTOR_ONE), FACTOR_MIN,
-                                              FACTOR_ONE).T
+    a *= FACTOR_ONE / a.max(axis=0)
+    np.rint(a, out=a)
+    np.clip(a, FACTOR_MIN, FACTOR_ONE, out=a)
+    out[touched, :layout.num_nodes] = a.T.astype(np.uint8)
     return out
 
 
