@@ -202,7 +202,8 @@ def make_tables(value_sums: np.ndarray, ratio_sums: np.ndarray,
         return out
     m = c[0] / p[0]
     a = (c + PRIOR_SAMPLES * m) / (p + PRIOR_SAMPLES)      # (nodes, touched cells)
-    a *= FACTOR_ONE / a.max(axis=0)
+    a /= a.max(axis=0)
+    a *= FACTOR_ONE
     np.rint(a, out=a)
     np.clip(a, FACTOR_MIN, FACTOR_ONE, out=a)
     out[touched, :layout.num_nodes] = a.T.astype(np.uint8)
