@@ -1,7 +1,8 @@
 /* learned: the light tree's descent with each node's importance, down to the tree's cut,
- * multiplied by a factor its shading point's cell has learned: the share of the cell's
- * next-event samples below that node that brought light (manylights/lights/learned.py says
- * how the factors are made and why the estimator stays unbiased). Sample and pmf walk the
+ * multiplied by a factor its shading point's cell has learned: what the cell's next-event
+ * samples below that node brought, per unit of the tree's own probability of choosing there
+ * (manylights/lights/learned.py says how the factors are made and why the estimator stays
+ * unbiased). Sample and pmf walk the
  * same weights. While the render learns (learned_records is NULL once it has stopped), every
  * sample's outcome is recorded for its cell and its light's group. Needs lights/tree_descent.cl
  * before it; lights/select_one.cl sends the shadow ray. */
@@ -57,10 +58,11 @@ float light_sampler_pmf(const Scene *s, const ShadingPoint *sp, int light)
 
 /* One next-event sample's outcome (select_one.cl), recorded while the render learns: the
  * work-item's next slot of its learned_records gets (cell, group) and whether the light
- * arrived, and its counter learned_outcomes says how many it has had. No shared counts, no
- * atomics: the host adds the records up (manylights/lights/learner.py), in whatever order,
- * into the same integers. Past its learned_capacity slots a work-item only counts; the host
- * renders it again with room for all (learner.py). */
+ * arrived, the same slot of learned_values the sample's estimate and pmf ratio, and its
+ * counter learned_outcomes says how many it has had. No shared counts, no atomics: the host
+ * adds the records up (manylights/lights/learner.py), in an order that depends only on the
+ * samples. Past its learned_capacity slots a work-item only counts; the host renders it
+ * again with room for all (learner.py). */
 void light_sampler_outcome(const Scene *s, const ShadingPoint *sp, int light, float pmf,
                            float reference_pmf, float3 v, Counters *counters)
 {
