@@ -143,9 +143,9 @@ def _render(req):
         f"renderengine.seed = {int(req['seed']) % 2**31 + 1}\n"
         'film.imagepipelines.0.0.type = "TONEMAP_LINEAR"\n'
         "film.imagepipelines.0.0.scale = 1\n")
+    t0 = time.perf_counter()
     config = pyluxcore.RenderConfig(cfg, _state["scene"])
     session = pyluxcore.RenderSession(config)
-    t0 = time.perf_counter()
     session.Start()
     while not session.HasDone():
         time.sleep(0.002)
@@ -157,10 +157,10 @@ def _render(req):
     engine_seconds = float(stats.Get("stats.renderengine.time").GetFloat())
     if passes != int(req["spp"]):
         raise RuntimeError(f"LuxCore rendered {passes} spp, not {req['spp']}")
-    # Timed as LuxCore's own render-engine time: the wall time of a session also holds its
-    # preprocessing (the DLS cache is built anew for every session), which ours does once
-    # per scene outside the timed renders.
-    reply = {"seconds": engine_seconds, "wall_seconds": seconds, "spp_done": passes}
+    # Two times: the call's wall time (the session's creation, start and run: what a user
+    # waits for) and LuxCore's own render-engine time (the render phase, without the
+    # session's preprocessing, the DLS cache loaded from its file among it).
+    reply = {"seconds": seconds, "render_seconds": engine_seconds, "spp_done": passes}
     if req.get("out"):
         buf = np.zeros(w * h * 3, np.float32)
         session.GetFilm().GetOutputFloat(pyluxcore.FilmOutputType.RGB, buf)

@@ -126,7 +126,13 @@ def _render(req):
     import mitsuba as mi
     import numpy as np
 
+    import drjit as dr
+
     spp, seed = int(req["spp"]), int(req["seed"])
+    # Dr.Jit's kernel history times each kernel's execution apart from tracing and code
+    # generation: the render-phase time, as our kernel seconds are ours.
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    dr.kernel_history()   # empties the history
     t0 = time.perf_counter()
     total, done, launch = None, 0, 0
     while done < spp:
@@ -139,9 +145,12 @@ def _render(req):
         launch += 1
     rgb = total / spp
     seconds = time.perf_counter() - t0
+    kernels = dr.kernel_history()
+    render_seconds = sum(k.get("execution_time", 0.0) for k in kernels) / 1000.0
     if req.get("out"):
         np.save(req["out"], rgb[..., :3].astype(np.float32))
-    return {"seconds": seconds, "shape": list(rgb.shape)}
+    return {"seconds": seconds, "render_seconds": render_seconds, "kernels": len(kernels),
+            "shape": list(rgb.shape)}
 
 
 if __name__ == "__main__":

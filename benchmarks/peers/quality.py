@@ -1,5 +1,5 @@
 """Reading an error-against-time curve, and a renderer's agreement with a shared reference.
-Pure numpy (tested in tests/test_peers.py)."""
+Pure numpy (tested in tests/benchmarks/test_peers.py)."""
 
 from __future__ import annotations
 
@@ -22,16 +22,18 @@ def error_at(seconds, errors, t: float) -> float | None:
     return None
 
 
-def agreement(a, b, ref: dict) -> dict:
+def agreement(a, b, ref: dict, b_variance_ratio: float = 1.0) -> dict:
     """A renderer's longest render `a` against the shared reference (`ref` has 'mean' and
-    'variance', the per-pixel variance of its mean). Two independent renders a, b of equal
-    spp give the renderer's own noise, mean((a - b)^2 / (ref^2 + eps)) / 2 (relMSE's own
+    'variance', the per-pixel variance of its mean). Two independent renders a, b give the
+    renderer's own noise: E[(a - b)^2] = var(a) (1 + r) with r = var(b) / var(a)
+    (`b_variance_ratio`: 1 for equal spp, 2 when b has half a's spp and the variance goes
+    as 1 / spp), so a's noise is mean((a - b)^2 / (ref^2 + eps)) / (1 + r) (relMSE's own
     denominators); what relMSE(a, ref) has beyond that noise and the reference's expected
     relMSE is the bias floor (zero within noise for an unbiased renderer of the same
     image). The mean ratio per channel shows a units or colour mismatch directly."""
     r = np.asarray(ref["mean"], np.float64)
     a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    noise = float(np.mean((a - b) ** 2 / (r * r + EPS))) / 2.0
+    noise = float(np.mean((a - b) ** 2 / (r * r + EPS))) / (1.0 + b_variance_ratio)
     ref_err = expected_relmse(ref["variance"], r)
     total = relmse(a, r)
     return {"relmse_vs_ref": total, "own_noise": noise, "reference_noise": ref_err,

@@ -1,6 +1,7 @@
 """The render-peer benchmark's conversion and measuring helpers (benchmarks/peers/), which
 need no peer installed: the camera mapping to Blender, the mesh and emission conversion
-for Cycles, Mitsuba's emitter weights, and reading error curves."""
+for Cycles, Mitsuba's emitter weights, reading error curves, a sweep's fixed cost and
+render phase, and the shared reference."""
 
 import math
 import sys
@@ -21,6 +22,10 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from peers import conversion  # noqa: E402
 from peers.mitsuba_peer import tag_area_emitters  # noqa: E402
 from peers.quality import agreement, error_at  # noqa: E402
+from peers.reference import reference  # noqa: E402
+from peers.sweep import Point, fixed_cost, go_on, render_phase, time_to  # noqa: E402
+
+from manylights.analysis.metrics import relmse  # noqa: E402
 
 CORNELL = ROOT / "scenes" / "cornell-36.xml"
 
@@ -189,3 +194,101 @@ def test_luxcore_camera_spans_the_shorter_side(size):
     assert (x1 - x0) / (y1 - y0) == pytest.approx(w / h)
     assert min(x1 - x0, y1 - y0) == pytest.approx(2.0)
     assert (y0 + y1) / 2 == pytest.approx(-(y1 - y0) / h)   # moved one pixel row
+
+
+def test_agreement_with_half_the_spp_in_the_second_render():
+    """b at half a's spp has twice its variance: a's own noise is then the pair's mean
+    squared difference over 3, not 2 (fixed seed; 9216 pixels x 3 channels put the
+    estimate within a few percent)."""
+    rng = np.random.default_rng(11)
+    truth = rng.uniform(0.2, 2.0, (48, 64, 3))
+    ref = {"mean": truth, "variance": np.zeros_like(truth)}
+    sigma = 0.05 * truth
+    a = truth + rng.normal(0, 1, truth.shape) * sigma
+    b = truth + rng.normal(0, 1, truth.shape) * sigma * math.sqrt(2.0)
+    got = agreement(a, b, ref, b_variance_ratio=2.0)
+    expected = float(np.mean(sigma**2 / (truth**2 + 1e-2)))
+    assert got["own_noise"] == pytest.approx(expected, rel=0.05)
+    assert abs(got["bias_floor"]) < 0.05 * expected
+    # Taken as equal spp, the noise would be 1.5x too high and the floor clearly negative.
+    assert agreement(a, b, ref)["bias_floor"] < -0.3 * expected
+
+
+def _linear_calls(fixed, per_spp, spps, own_timer):
+    return [Point(s, fixed + per_spp * s, per_spp * s if own_timer else None, 1.0 / s)
+            for s in spps]
+
+
+def test_fixed_cost_from_an_own_timer_is_wall_less_render_phase():
+    pts = _linear_calls(0.3, 0.02, [1, 2, 4, 8, 16], own_timer=True)
+    pts[2].wall_s += 0.5   # one call slowed by load: the median keeps the fixed cost
+    fc = fixed_cost(pts, [0.32, 0.33, 0.31])
+    assert fc["fixed_s"] == pytest.approx(0.3)
+    assert fc["per_spp_s"] == pytest.approx(0.02)
+    assert fc["call_1spp_s"] == pytest.approx(0.32)
+    assert render_phase(pts, fc["fixed_s"]) == pytest.approx([0.02 * s for s in [1, 2, 4, 8, 16]])
+
+
+def test_fixed_cost_without_an_own_timer_is_the_line_through_one_spp_and_the_largest():
+    pts = _linear_calls(0.25, 0.04, [1, 2, 4, 8, 64], own_timer=False)
+    fc = fixed_cost(pts, [0.29, 0.29, 0.5])
+    assert fc["per_spp_s"] == pytest.approx(0.04)
+    assert fc["fixed_s"] == pytest.approx(0.25)
+    phase = render_phase(pts, fc["fixed_s"])
+    assert phase == pytest.approx([0.04 * s for s in [1, 2, 4, 8, 64]])
+    with pytest.raises(ValueError):
+        fixed_cost(pts[:1], [0.29])   # one spp only: the two costs cannot be told apart
+
+
+def test_time_to_target_reads_the_render_phase_not_the_wall():
+    """relMSE = 1 / spp: 0.01 at 100 spp; a renderer of 0.02 s per sample and 0.3 s per
+    call gets there in 2 s of render phase and 2.3 s of wall time (the fixed cost added
+    once: interpolation in log wall time between 64 and 128 spp is not exact, so rel 2 %)."""
+    pts = _linear_calls(0.3, 0.02, [1, 2, 4, 8, 16, 32, 64, 128], own_timer=True)
+    fc = fixed_cost(pts, [0.32])
+    t = time_to(render_phase(pts, fc["fixed_s"]), pts, 0.01)
+    assert t["how"] == "interpolated" and t["seconds"] == pytest.approx(2.0)
+    tw = time_to([p.wall_s for p in pts], pts, 0.01)
+    assert tw["seconds"] == pytest.approx(2.3, rel=0.02)
+    assert time_to([p.wall_s for p in pts[:6]], pts[:6], 0.01)["seconds"] is None   # no extrapolation
+
+
+def test_go_on_stops_below_the_error_at_the_call_limit_and_the_spp_cap():
+    def pt(spp, wall, e):
+        return [Point(spp, wall, None, e)]
+    assert go_on(pt(8, 1.0, 0.02), 0.005, 10.0, 1024)
+    assert not go_on(pt(8, 1.0, 0.004), 0.005, 10.0, 1024)     # below half the target
+    assert not go_on(pt(8, 6.0, 0.02), 0.005, 10.0, 1024)      # the next call would take ~12 s
+    assert not go_on(pt(1024, 1.0, 0.02), 0.005, 10.0, 1024)   # spp cap
+
+
+def test_reference_halves_give_its_expected_error_and_are_cached(tmp_path):
+    """A fake renderer, truth + N(0, 1) * 0.3 truth / sqrt(spp): the reference's expected
+    relMSE from its two halves is within 10 % of its true relMSE (fixed seed, 3072
+    values), it stops at the target, and a second call reuses the cached file."""
+    rng = np.random.default_rng(5)
+    truth = rng.uniform(0.5, 2.0, (32, 32, 3))
+    calls = []
+
+    def render_one(spp, seed):
+        calls.append((spp, seed))
+        g = np.random.default_rng(seed)
+        return truth + g.normal(0, 1, truth.shape) * 0.3 * truth / math.sqrt(spp)
+
+    scene = tmp_path / "scene.xml"
+    scene.write_text("<scene/>")
+    ref = reference(render_one, "fake", "1", scene, target=1e-3, budget_s=60.0,
+                    cache=tmp_path, chunk=16, log=lambda _: None)
+    assert not ref["cached"] and ref["expected_relmse"] <= 1e-3
+    assert len({s for _, s in calls}) == len(calls)   # every call a seed of its own
+    assert ref["spp"] == sum(s for s, _ in calls)
+    assert ref["expected_relmse"] == pytest.approx(relmse(ref["mean"], truth), rel=0.1)
+    n = len(calls)
+    again = reference(render_one, "fake", "1", scene, target=1e-3, budget_s=60.0,
+                      cache=tmp_path, chunk=16, log=lambda _: None)
+    assert again["cached"] and len(calls) == n
+    np.testing.assert_array_equal(again["mean"], ref["mean"])
+    # Another version of the renderer is not served the cached image.
+    reference(render_one, "fake", "2", scene, target=1e-3, budget_s=60.0, cache=tmp_path,
+              chunk=16, log=lambda _: None)
+    assert len(calls) > n
