@@ -3,12 +3,13 @@
 and LuxCore (PyPI pyluxcore, PATHCPU, path depth 1, DLS cache), every scene at its full
 size, the render phase and the per-call fixed cost told apart.
 
-    python benchmarks/peers_render.py [--quick] [-o DIR] [--peer-python PATH]
+    python benchmarks/peers_render.py [--quick] [--scenes NAME,...] [-o DIR] [--peer-python PATH]
 
 Scenes: cornell-36 (256x256, 36 lights), a 1,000-light scene generated here and used by
 no other benchmark (`manylights generate -n 1000 --decades 4 --occluded 0.2 --seed 1
---width 256 --height 192`: four decades of power, a fifth of the lights enclosed),
-scenes/rooms-1k.xml and scenes/rooms-10k.xml (256x192, 4 x 4 rooms joined by doorways:
+--width 256 --height 192`: four decades of power, a fifth of the lights enclosed), a
+second one with `generate`'s defaults and none enclosed (many-1000-open: `-n 1000 --seed 2
+--width 256 --height 256`), scenes/rooms-1k.xml and scenes/rooms-10k.xml (256x192, 4 x 4 rooms joined by doorways:
 visibility decides which lights matter). --quick: cornell-36 and the 1,000-light scene,
 small budgets, no LuxCore (a smoke run, not for figures).
 
@@ -93,7 +94,13 @@ OUR_ESTIMATORS = {
 }
 # The reference renderer, the first of these that runs.
 REFERENCE_ORDER = ("mitsuba-power", "cycles-tree", "luxcore-dlscache", "ours-tree")
-MANY_SPEC = ManyLightsSpec(lights=1000, decades=4.0, occluded=0.2, seed=1, width=256, height=192)
+GENERATED = {
+    "many-1000": ManyLightsSpec(lights=1000, decades=4.0, occluded=0.2, seed=1, width=256,
+                                height=192),
+    "many-1000-open": ManyLightsSpec(lights=1000, seed=2, width=256, height=256),
+}
+SCENES = ("cornell-36", "many-1000", "many-1000-open", "rooms-1k", "rooms-10k")
+QUICK_SCENES = ("cornell-36", "many-1000")
 
 
 def settings(quick: bool) -> dict:
@@ -251,15 +258,17 @@ def calibrate(python: str, out: Path, threads: int, spp: int, luxcore: bool, log
 
 # --- scenes ----------------------------------------------------------------------------------
 
-def prepare_scenes(out: Path, quick: bool) -> dict[str, Path]:
-    many = out / "many-1000.xml"
-    text = many_lights_xml(MANY_SPEC)
-    if not many.exists() or many.read_text() != text:
-        many.write_text(text)
-    scenes = {"cornell-36": ROOT / "scenes" / "cornell-36.xml", "many-1000": many}
-    if not quick:
-        scenes["rooms-1k"] = ROOT / "scenes" / "rooms-1k.xml"
-        scenes["rooms-10k"] = ROOT / "scenes" / "rooms-10k.xml"
+def prepare_scenes(out: Path, names) -> dict[str, Path]:
+    scenes = {}
+    for name in names:
+        if name in GENERATED:
+            path = out / f"{name}.xml"
+            text = many_lights_xml(GENERATED[name])
+            if not path.exists() or path.read_text() != text:
+                path.write_text(text)
+        else:
+            path = ROOT / "scenes" / f"{name}.xml"
+        scenes[name] = path
     return scenes
 
 
@@ -400,7 +409,7 @@ def measure_scene(name: str, path: Path, st: dict, python: str, out: Path, log) 
 # --- report ----------------------------------------------------------------------------------
 
 def run(quick: bool, out_dir: str | os.PathLike | None = None, python: str | None = None,
-        log=print) -> dict:
+        log=print, scenes=None) -> dict:
     st = settings(quick)
     out = Path(out_dir or (ROOT / "out" / "bench-peers"))
     out.mkdir(parents=True, exist_ok=True)
@@ -414,8 +423,12 @@ def run(quick: bool, out_dir: str | os.PathLike | None = None, python: str | Non
                            "MANYLIGHTS_PEER_PYTHON)")
     cal = (calibrate(python, out, os.cpu_count() or 1, st["calibration_spp"], not quick, log)
            if not unavailable else {})
+    names = scenes or (QUICK_SCENES if quick else SCENES)
+    unknown = set(names) - set(SCENES)
+    if unknown:
+        raise SystemExit(f"unknown scenes {sorted(unknown)} (choose from {', '.join(SCENES)})")
     scenes = {}
-    for name, path in prepare_scenes(out, quick).items():
+    for name, path in prepare_scenes(out, names).items():
         log(f"{name}:")
         scenes[name] = measure_scene(name, path, st, python, out, log)
         for label, why in scenes[name].get("unavailable", {}).items():
@@ -497,12 +510,14 @@ def _jsonable(v):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="two scenes, small budgets, no LuxCore")
+    ap.add_argument("--scenes", help=f"a comma-separated subset of {','.join(SCENES)}")
     ap.add_argument("-o", "--output", default=str(ROOT / "out" / "bench-peers"))
     ap.add_argument("--peer-python", help="the Python that has mitsuba, bpy and pyluxcore "
                     f"(default $MANYLIGHTS_PEER_PYTHON or {DEFAULT_PEER_PYTHON})")
     args = ap.parse_args(argv)
     result = run(args.quick, args.output, args.peer_python,
-                 log=lambda msg: print(msg, flush=True))
+                 log=lambda msg: print(msg, flush=True),
+                 scenes=args.scenes.split(",") if args.scenes else None)
     print(section_markdown(result))
     return 0
 

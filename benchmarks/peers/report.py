@@ -46,27 +46,32 @@ def _reached(scene: dict, label: str, kind: str) -> float | None:
 
 def target_notes(scenes: dict) -> list[str]:
     notes = []
-    m = scenes.get("many-1000")
-    if m and "entrants" in m:
+    for name in ("many-1000", "many-1000-open"):
+        m = scenes.get(name)
+        if not m or "entrants" not in m:
+            continue
         for kind, what in (("ttt_render", "render phase"), ("ttt_wall", "wall"),
                            ("ttt_own_timer", "Mitsuba by Dr.Jit's kernel time")):
             ours = _reached(m, "ours-tree", "ttt_render" if kind == "ttt_own_timer" else kind)
             theirs = _reached(m, "mitsuba-power", kind)
             if ours and theirs:
                 r = ours / theirs
-                notes.append(f"target: many-1000, `tree` time to {TARGET} <= 0.5x Mitsuba's "
+                notes.append(f"target: {name}, `tree` time to {TARGET} <= 0.5x Mitsuba's "
                              f"(power), {what}: {ours:.3g} s / {theirs:.3g} s = {r:.2f}x: "
                              + ("met" if r <= 0.5 else "NOT met"))
             else:
-                notes.append(f"target: many-1000, `tree` against Mitsuba, {what}: not "
+                notes.append(f"target: {name}, `tree` against Mitsuba, {what}: not "
                              "measurable (a curve did not reach the target, or Mitsuba did not run)")
     for name in ("rooms-1k", "rooms-10k"):
         s = scenes.get(name)
         if not s or "entrants" not in s:
             continue
-        for kind, what in (("ttt_render", "render phase"), ("ttt_wall", "wall")):
-            ours = _reached(s, "ours-learned", kind)
-            peers = {k: _reached(s, k, kind) for k in s["entrants"] if not k.startswith("ours-")}
+        for kind, what in (("ttt_render", "render phase"), ("ttt_wall", "wall"),
+                           ("ttt_own_timer", "peers by their own timers where they have one")):
+            ours = _reached(s, "ours-learned", "ttt_render" if kind == "ttt_own_timer" else kind)
+            peers = {k: _reached(s, k, kind) or (_reached(s, k, "ttt_render")
+                                                 if kind == "ttt_own_timer" else None)
+                     for k in s["entrants"] if not k.startswith("ours-")}
             peers = {k: v for k, v in peers.items() if v}
             if ours and peers:
                 best = min(peers, key=peers.get)

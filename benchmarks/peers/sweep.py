@@ -7,11 +7,14 @@ for `learned`; Mitsuba: Dr.Jit's kernel execution times; LuxCore: its render-eng
 Cycles: none) and its relMSE against the shared reference.
 
 A call's fixed cost is what it takes whatever its spp: tracing, code generation, scene
-sync, session start. Where the renderer times its render phase, it is the call's wall time
-less that (the median over the calls); where it does not, it is the 1-spp call's time less
-one sample's time, a sample's time being the slope between the 1-spp call and the largest
-call: t(spp) = fixed + spp * per_sample through those two points. The render phase of a
-call without a timer of its own is then its wall time less the fixed cost.
+sync, session start. It is measured the same way for every renderer: the 1-spp call's
+time less one sample's, a sample's time being the slope of wall time between the 1-spp
+call and the largest call, t(spp) = fixed + spp * per_spp through those two points; a
+call's render phase is then its wall time less the fixed cost. Where the renderer times
+its render phase itself, that timer's figures are kept beside (its fixed cost: the median
+of wall less timer over the calls): ours is used as it is (our kernels take all of a
+call's time but its set-up), a peer's is reported only, since it can leave out time that
+grows with spp (Dr.Jit's kernel times leave out the wavefront's allocation and tracing).
 """
 
 from __future__ import annotations
@@ -31,29 +34,32 @@ class Point:
 
 
 def fixed_cost(points: list[Point], one_spp_walls: list[float]) -> dict:
-    """The per-call fixed cost and a sample's render-phase cost (per pixel sample of the
-    whole image: seconds per spp). `one_spp_walls`: wall times of repeated 1-spp calls."""
+    """The per-call fixed cost and a sample's cost (seconds per spp of the whole image),
+    from wall times (`slope_*`: needs a call above 1 spp) and from the renderer's own timer
+    (`own_*`: where every call has one). `one_spp_walls`: repeated 1-spp calls' walls."""
     call_1spp = statistics.median(one_spp_walls)
     largest = max(points, key=lambda p: p.spp)
-    if all(p.render_s is not None for p in points):
-        fixed = statistics.median(p.wall_s - p.render_s for p in points)
-        per_spp = largest.render_s / largest.spp
-        how = "wall - own render-phase timer (median over calls)"
-    elif largest.spp > 1:
+    out = {"call_1spp_s": call_1spp}
+    if largest.spp > 1:
         per_spp = (largest.wall_s - call_1spp) / (largest.spp - 1)
-        fixed = call_1spp - per_spp
-        how = f"1-spp call - one sample (slope from 1 to {largest.spp} spp)"
-    else:
+        out.update(slope_per_spp_s=per_spp, slope_fixed_s=call_1spp - per_spp)
+    if all(p.render_s is not None for p in points):
+        out.update(own_per_spp_s=largest.render_s / largest.spp,
+                   own_fixed_s=statistics.median(p.wall_s - p.render_s for p in points))
+    if len(out) == 1:
         raise ValueError("no render-phase timer and no call above 1 spp: the fixed cost "
                          "cannot be told from a sample's cost")
-    return {"call_1spp_s": call_1spp, "fixed_s": fixed, "per_spp_s": per_spp, "how": how}
+    return out
 
 
-def render_phase(points: list[Point], fixed_s: float) -> list[float]:
-    """Each call's render-phase seconds: its own timer's, else its wall time less the fixed
-    cost (which may come out at or below zero for a call faster than the fitted line:
-    such a point is kept in the record and dropped from time-to-target, not clamped)."""
-    return [p.render_s if p.render_s is not None else p.wall_s - fixed_s for p in points]
+def render_phase(points: list[Point], fixed_s: float | None = None) -> list[float]:
+    """Each call's render-phase seconds: its wall time less `fixed_s`, or with fixed_s
+    None, the renderer's own timer. Wall less the fixed cost may come out at or below zero
+    for a call faster than the line: such a point stays in the record and drops out of
+    time-to-target, it is not clamped."""
+    if fixed_s is None:
+        return [p.render_s for p in points]
+    return [p.wall_s - fixed_s for p in points]
 
 
 def time_to(seconds: list[float], points: list[Point], target: float) -> dict:

@@ -222,19 +222,23 @@ def _linear_calls(fixed, per_spp, spps, own_timer):
 def test_fixed_cost_from_an_own_timer_is_wall_less_render_phase():
     pts = _linear_calls(0.3, 0.02, [1, 2, 4, 8, 16], own_timer=True)
     pts[2].wall_s += 0.5   # one call slowed by load: the median keeps the fixed cost
-    fc = fixed_cost(pts, [0.32, 0.33, 0.31])
-    assert fc["fixed_s"] == pytest.approx(0.3)
-    assert fc["per_spp_s"] == pytest.approx(0.02)
+    fc = fixed_cost(pts, [0.32, 0.32, 0.31])
+    assert fc["own_fixed_s"] == pytest.approx(0.3)
+    assert fc["own_per_spp_s"] == pytest.approx(0.02)
     assert fc["call_1spp_s"] == pytest.approx(0.32)
-    assert render_phase(pts, fc["fixed_s"]) == pytest.approx([0.02 * s for s in [1, 2, 4, 8, 16]])
+    # The wall-time line through the 1-spp call and the largest one gives the same costs.
+    assert fc["slope_per_spp_s"] == pytest.approx(0.02)
+    assert fc["slope_fixed_s"] == pytest.approx(0.3)
+    assert render_phase(pts) == pytest.approx([0.02 * s for s in [1, 2, 4, 8, 16]])
 
 
 def test_fixed_cost_without_an_own_timer_is_the_line_through_one_spp_and_the_largest():
     pts = _linear_calls(0.25, 0.04, [1, 2, 4, 8, 64], own_timer=False)
     fc = fixed_cost(pts, [0.29, 0.29, 0.5])
-    assert fc["per_spp_s"] == pytest.approx(0.04)
-    assert fc["fixed_s"] == pytest.approx(0.25)
-    phase = render_phase(pts, fc["fixed_s"])
+    assert "own_fixed_s" not in fc
+    assert fc["slope_per_spp_s"] == pytest.approx(0.04)
+    assert fc["slope_fixed_s"] == pytest.approx(0.25)
+    phase = render_phase(pts, fc["slope_fixed_s"])
     assert phase == pytest.approx([0.04 * s for s in [1, 2, 4, 8, 64]])
     with pytest.raises(ValueError):
         fixed_cost(pts[:1], [0.29])   # one spp only: the two costs cannot be told apart
@@ -246,7 +250,7 @@ def test_time_to_target_reads_the_render_phase_not_the_wall():
     once: interpolation in log wall time between 64 and 128 spp is not exact, so rel 2 %)."""
     pts = _linear_calls(0.3, 0.02, [1, 2, 4, 8, 16, 32, 64, 128], own_timer=True)
     fc = fixed_cost(pts, [0.32])
-    t = time_to(render_phase(pts, fc["fixed_s"]), pts, 0.01)
+    t = time_to(render_phase(pts, fc["slope_fixed_s"]), pts, 0.01)
     assert t["how"] == "interpolated" and t["seconds"] == pytest.approx(2.0)
     tw = time_to([p.wall_s for p in pts], pts, 0.01)
     assert tw["seconds"] == pytest.approx(2.3, rel=0.02)
