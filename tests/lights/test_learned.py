@@ -14,11 +14,10 @@ from manylights.lights.tree import build_light_tree
 from manylights.renderer.loop import render
 from manylights.renderer.options import RenderOptions
 from manylights.renderer.passes import DeviceScene
-from manylights.scene.mitsuba_xml import parse_scene_string
-from manylights.scene.rooms import RoomsSpec, rooms_xml
 from manylights.scene.model import LIGHT_PARALLELOGRAM, Lights
 
 from samplers import SamplerHarness
+from small_scenes import small_rooms
 
 
 def random_lights(n, seed=0):
@@ -137,11 +136,7 @@ def test_untrained_is_the_tree_and_a_learned_table_changes_the_pmf(ctx_factory):
 
 @pytest.fixture(scope="module")
 def rooms():
-    """A small rooms scene (3 x 3 rooms, 3 x 3 lights each), emitters hidden."""
-    scene = parse_scene_string(rooms_xml(RoomsSpec(rooms=3, grid=3, width=64, height=48)),
-                               path="<rooms>")
-    scene.hide_emitters = True
-    return scene
+    return small_rooms(64, 48)
 
 
 def test_image_does_not_depend_on_the_pass_size(rooms):

@@ -11,17 +11,12 @@ from manylights.lights import learner
 from manylights.renderer.loop import render
 from manylights.renderer.options import RenderOptions
 from manylights.renderer.passes import DeviceScene
-from manylights.scene.mitsuba_xml import parse_scene_string
-from manylights.scene.rooms import RoomsSpec, rooms_xml
+from small_scenes import small_rooms
 
 
 @pytest.fixture(scope="module")
 def rooms():
-    """A small rooms scene (3 x 3 rooms, 3 x 3 lights each), emitters hidden."""
-    scene = parse_scene_string(rooms_xml(RoomsSpec(rooms=3, grid=3, width=32, height=24)),
-                               path="<rooms>")
-    scene.hide_emitters = True
-    return scene
+    return small_rooms(32, 24)
 
 
 def test_outcomes_per_sample_bounds_the_integrators():
