@@ -1,15 +1,19 @@
 """One render's learned state (Learner) and how the outcomes of its learning window's
-next-event samples are counted: without atomics, in an order that does not matter.
+next-event samples are added up: without atomics, in an order that depends only on the
+samples.
 
 While a render learns, the kernel does not add to shared counts. Each work-item writes one
 record per next-event sample whose light is in the tree, in turn, to its own share of a
-launch's record buffer (cl/lights/learned.cl): the sample's (cell, group) and whether its
-light arrived, as ((cell * LEARNED_GROUPS + group) << 1) | arrived. Its counter
-`learned_outcomes` (scene_params.COUNTERS) says how many it had. The host counts each
-launch's records with one np.bincount, into int64 counts of each code, whence the per-
-(cell, group) trials and hits, uint32 as the device's increments were (wrapping alike past
-2^32): sums of integers, so the counts, the tables made from them and the images are those
-of any order of counting.
+launch's record buffers (cl/lights/learned.cl): the sample's (cell, group) and whether its
+light arrived, as ((cell * LEARNED_GROUPS + group) << 1) | arrived, and beside it two floats,
+the sample's estimate and the ratio of the tree's pmf of its light to the pmf it was chosen
+with. Its counter `learned_outcomes` (scene_params.COUNTERS) says how many it had. The host
+counts each launch's codes with one np.bincount, into int64 counts, whence the per-(cell,
+group) trials and hits (uint32, wrapping past 2^32 as device increments would): integer
+sums, the same in any order. The values, from which the tables are made
+(learned.make_tables), are summed in float64 in one canonical order (sum_values): a
+window's records are kept until the window ends and then added by work-item, so the sums,
+the tables and the images do not depend on how passes and launches were split.
 
 A work-item's share holds `count` (the launch's samples per item) times the most outcomes
 one camera sample can have (outcomes_per_sample): a next-event estimate of SHADOW_RAYS
