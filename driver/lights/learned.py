@@ -173,11 +173,13 @@ def split_at_boundaries(sample0: int, count: int) -> list[tuple[int, int]]:
     return out
 
 
-def make_tables(value_sums: np.ndarray, ratio_sums: np.ndarray,
-                layout: LearnedLayout) -> np.ndarray:
-    """(cells, MAX_NODES) uint8 factors from the per-(cell, group) sums of the records'
-    estimates (value_sums) and of their ratios of the tree's pmf to the pmf they were chosen
-    with (ratio_sums). For each node x down to the cut, over the groups below it:
+def make_tables(keys: np.ndarray, value_sums: np.ndarray, ratio_sums: np.ndarray,
+                layout: LearnedLayout) -> tuple[np.ndarray, np.ndarray]:
+    """The factors of the cells that have records, from their per-(cell, group) sums (sorted
+    `keys` cell * MAX_GROUPS + group, beside each the sum of the records' estimates and that
+    of their ratios of the tree's pmf to the pmf they were chosen with): (cells,) int64 and
+    (cells, MAX_NODES) uint8 rows; every other cell keeps FACTOR_ONE (dense_table). For each
+    node x down to the cut, over the groups below it:
 
         a_x = (sum of estimates + PRIOR m) / (sum of ratios + PRIOR),
 
@@ -187,26 +189,55 @@ def make_tables(value_sums: np.ndarray, ratio_sums: np.ndarray,
     weighing the tree's importance by it sends the choices where the light comes from, its
     visibility included (a node whose samples were all blocked gets a small factor). PRIOR
     pseudo-samples at the cell's mean keep a node of few samples near it. Stored relative to
-    the cell's largest, round(255 a_x / max a), at least FACTOR_MIN; a cell without samples,
-    or whose samples brought nothing, keeps FACTOR_ONE (the tree's own weights)."""
+    the cell's largest, round(255 a_x / max a), at least FACTOR_MIN; a cell whose samples
+    brought nothing keeps FACTOR_ONE (the tree's own weights)."""
     g = layout.num_groups
-    value_sums = np.asarray(value_sums, np.float64)[:, :g]
-    ratio_sums = np.asarray(ratio_sums, np.float64)[:, :g]
-    out = np.full((value_sums.shape[0], MAX_NODES), FACTOR_ONE, np.uint8)
-    # Only the cells that have samples and got light from them are computed.
-    touched = np.flatnonzero(ratio_sums.any(axis=1))
-    c, p = node_sums(value_sums[touched], layout), node_sums(ratio_sums[touched], layout)
-    lit = c[0] > 0                                         # node 0 is the root: every group
-    touched, c, p = touched[lit], c[:, lit], p[:, lit]
-    if touched.size == 0:
-        return out
-    m = c[0] / p[0]
-    a = (c + PRIOR_SAMPLES * m) / (p + PRIOR_SAMPLES)      # (nodes, touched cells)
-    a /= a.max(axis=0)
-    a *= FACTOR_ONE
-    np.rint(a, out=a)
-    np.clip(a, FACTOR_MIN, FACTOR_ONE, out=a)
-    out[touched, :layout.num_nodes] = a.T.astype(np.uint8)
+    keys = np.asarray(keys, np.int64)
+    cell_of, group_of = keys // MAX_GROUPS, keys % MAX_GROUPS
+    keep = group_of < g
+    cell_of, group_of = cell_of[keep], group_of[keep]
+    value_sums = np.asarray(value_sums, np.float64)[keep]
+    ratio_sums = np.asarray(ratio_sums, np.float64)[keep]
+    # Only the cells that have samples with a ratio (all of them, ratios being positive).
+    cells = np.unique(cell_of[ratio_sums != 0])
+    row = np.searchsorted(cells, cell_of)
+    has = row < cells.size
+    has[has] = cells[row[has]] == cell_of[has]
+    out_cells, out_rows = [], []
+    # Cells in chunks, so that the dense (chunk, groups) and (nodes, chunk) sums stay small.
+    chunk = 1024
+    for c0 in range(0, cells.size, chunk):
+        c1 = min(cells.size, c0 + chunk)
+        sel = has & (row >= c0) & (row < c1)
+        v = np.zeros((c1 - c0, g))
+        r = np.zeros((c1 - c0, g))
+        v[row[sel] - c0, group_of[sel]] = value_sums[sel]
+        r[row[sel] - c0, group_of[sel]] = ratio_sums[sel]
+        c, p = node_sums(v, layout), node_sums(r, layout)
+        lit = c[0] > 0                                     # node 0 is the root: every group
+        if not lit.any():
+            continue
+        c, p = c[:, lit], p[:, lit]
+        m = c[0] / p[0]
+        a = (c + PRIOR_SAMPLES * m) / (p + PRIOR_SAMPLES)  # (nodes, lit cells)
+        a /= a.max(axis=0)
+        a *= FACTOR_ONE
+        np.rint(a, out=a)
+        np.clip(a, FACTOR_MIN, FACTOR_ONE, out=a)
+        rows = np.full((a.shape[1], MAX_NODES), FACTOR_ONE, np.uint8)
+        rows[:, :layout.num_nodes] = a.T.astype(np.uint8)
+        out_cells.append(cells[c0:c1][lit])
+        out_rows.append(rows)
+    if not out_cells:
+        return np.zeros(0, np.int64), np.zeros((0, MAX_NODES), np.uint8)
+    return np.concatenate(out_cells).astype(np.int64), np.concatenate(out_rows)
+
+
+def dense_table(cells: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """(CELLS, MAX_NODES) uint8: the device's table, the rows of make_tables at their
+    cells and FACTOR_ONE (the tree's own weights) everywhere else."""
+    out = np.full((CELLS, MAX_NODES), FACTOR_ONE, np.uint8)
+    out[np.asarray(cells, np.int64)] = rows
     return out
 
 

@@ -8,12 +8,12 @@ launch's record buffers (cl/lights/learned.cl): the sample's (cell, group) and w
 light arrived, as ((cell * LEARNED_GROUPS + group) << 1) | arrived, and beside it two floats,
 the sample's estimate and the ratio of the tree's pmf of its light to the pmf it was chosen
 with. Its counter `learned_outcomes` (scene_params.COUNTERS) says how many it had. The host
-counts each launch's codes with one np.bincount, into int64 counts, whence the per-(cell,
-group) trials and hits (uint32, wrapping past 2^32 as device increments would): integer
-sums, the same in any order. The values, from which the tables are made
-(learned.make_tables), are summed in float64 in one canonical order (sum_values): a
-window's records are kept until the window ends and then added by work-item, so the sums,
-the tables and the images do not depend on how passes and launches were split.
+adds them up per (cell, group) where records fell, and only there (GroupSums: sorted keys,
+so the state grows with the cells a render sees, not with cells x groups): the trials and
+hits (integer sums, the same in any order) and, in float64, the values the tables are made
+from (learned.make_tables), in one canonical order: a window's records are kept until the
+window ends and then added by work-item, so the sums, the tables and the images do not
+depend on how passes and launches were split.
 
 A work-item's share holds `count` (the launch's samples per item) times the most outcomes
 one camera sample can have (outcomes_per_sample): a next-event estimate of SHADOW_RAYS
@@ -34,10 +34,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from manylights.constants import (LEARNED_CELLS as CELLS, LEARNED_FACTOR_ONE as FACTOR_ONE,
+from manylights.constants import (LEARNED_CELLS as CELLS,
                                   LEARNED_GROUPS as MAX_GROUPS, LEARNED_NODES as MAX_NODES,
                                   LEARNED_UNTIL)
-from manylights.lights.learned import LearnedLayout, make_tables
+from manylights.lights.learned import LearnedLayout, dense_table, make_tables
 
 # A launch's records at most: bounds the learning window's device memory. A record is a
 # uint code and two floats.
@@ -49,8 +49,7 @@ RECORD_BYTES = 12
 # records than its share (pooled over its samples) is rendered again (the module's docstring).
 UNBOUNDED_PATH_EXTRA = 11
 # The record's code: (cell, group) above one bit of "arrived".
-CODES = 2 * CELLS * MAX_GROUPS
-assert CODES <= 2**32
+assert 2 * CELLS * MAX_GROUPS <= 2**32
 
 
 def outcomes_per_sample(integrator: str, max_depth: int, rr_depth: int,
@@ -69,24 +68,68 @@ def outcomes_per_sample(integrator: str, max_depth: int, rr_depth: int,
     return vertices * shadow_rays
 
 
-def sum_values(rows: np.ndarray, codes: np.ndarray, values: np.ndarray):
-    """Per-(cell, group) float64 sums of records' values ((n, 2): estimate, ratio), added in
-    one canonical order whatever launches brought them: by work-item (`rows`, stably, so a
-    work-item's records stay in sample order). Float sums depend on their order; this one
-    depends only on the samples, so the tables do not depend on the pass size."""
-    order = np.argsort(rows, kind="stable")
-    code = codes[order] >> 1
-    v = values[order].astype(np.float64)
-    n = CELLS * MAX_GROUPS
-    return (np.bincount(code, weights=v[:, 0], minlength=n),
-            np.bincount(code, weights=v[:, 1], minlength=n))
+@dataclass
+class GroupSums:
+    """Per-(cell, group) sums of records, only for the (cell, group)s that have any: `keys`
+    (sorted, cell * MAX_GROUPS + group) and beside each its trials, hits (int64), summed
+    estimates and summed ratios (float64)."""
+    keys: np.ndarray
+    trials: np.ndarray
+    hits: np.ndarray
+    values: np.ndarray
+    ratios: np.ndarray
 
+    FIELDS = ("keys", "trials", "hits", "values", "ratios")
 
-def count_records(records: np.ndarray, used: np.ndarray) -> np.ndarray:
-    """(CODES,) int64: how often each code appears in the first used[i] records of row i of
-    records ((items, capacity) uint32; used[i] <= capacity)."""
-    valid = np.arange(records.shape[1]) < used[:, None]
-    return np.bincount(records[valid], minlength=CODES)
+    @classmethod
+    def empty(cls) -> "GroupSums":
+        z = np.zeros(0, np.int64)
+        return cls(z, z.copy(), z.copy(), np.zeros(0), np.zeros(0))
+
+    @classmethod
+    def of_records(cls, rows: np.ndarray, codes: np.ndarray, values: np.ndarray) -> "GroupSums":
+        """The sums of records (codes, and values (n, 2): estimate, ratio), added in one
+        canonical order whatever launches brought them: by work-item (`rows`, stably, so a
+        work-item's records stay in sample order). Float sums depend on their order; this
+        one depends only on the samples, so the tables do not depend on the pass size."""
+        order = np.argsort(rows, kind="stable")
+        code = np.asarray(codes, np.int64)[order]
+        keys, inv = np.unique(code >> 1, return_inverse=True)
+        inv = inv.ravel()
+        v = np.asarray(values, np.float32).reshape(-1, 2)[order].astype(np.float64)
+        n = keys.size
+        return cls(keys, np.bincount(inv, minlength=n).astype(np.int64),
+                   np.bincount(inv, weights=code & 1, minlength=n).astype(np.int64),
+                   np.bincount(inv, weights=v[:, 0], minlength=n),
+                   np.bincount(inv, weights=v[:, 1], minlength=n))
+
+    def __add__(self, later: "GroupSums") -> "GroupSums":
+        """These sums and a later window's: each key's own sum plus the later one (the
+        float64 additions a dense running sum would make, in the same order)."""
+        keys = np.union1d(self.keys, later.keys)
+        mine, theirs = np.searchsorted(keys, self.keys), np.searchsorted(keys, later.keys)
+        out = []
+        for a, b in zip(self.arrays()[1:], later.arrays()[1:]):
+            s = np.zeros(keys.size, a.dtype)
+            s[mine] = a
+            s[theirs] += b
+            out.append(s)
+        return GroupSums(keys, *out)
+
+    def arrays(self) -> tuple:
+        return tuple(getattr(self, f) for f in self.FIELDS)
+
+    @property
+    def nbytes(self) -> int:
+        return sum(a.nbytes for a in self.arrays())
+
+    def dense(self, name: str) -> np.ndarray:
+        """(CELLS, MAX_GROUPS): one of the sums where every (cell, group) has its place (for
+        tests and small checks: 8 bytes x cells x groups)."""
+        a = getattr(self, name)
+        out = np.zeros(CELLS * MAX_GROUPS, a.dtype)
+        out[self.keys] = a
+        return out.reshape(CELLS, MAX_GROUPS)
 
 
 @dataclass
@@ -117,14 +160,16 @@ class Learner:
         import pyopencl as cl
         mf = cl.mem_flags
         self.table = cl.Buffer(self.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR,
-                               hostbuf=np.full((CELLS, MAX_NODES), FACTOR_ONE, np.uint8))
-        self.counts = np.zeros(CODES, np.int64)     # of each record code so far
-        # Per (cell, group), in float64: the records' estimates, and their ratios of the
-        # tree's pmf to the pmf they were chosen with (learned.make_tables).
-        self.value_sums = np.zeros(CELLS * MAX_GROUPS)
-        self.ratio_sums = np.zeros(CELLS * MAX_GROUPS)
+                               hostbuf=dense_table(np.zeros(0, np.int64),
+                                                   np.zeros((0, MAX_NODES), np.uint8)))
+        # The rows of the table in use that are not the tree's own (make_tables).
+        self.table_cells = np.zeros(0, np.int64)
+        self.table_rows = np.zeros((0, MAX_NODES), np.uint8)
+        # Per (cell, group) where records fell: trials, hits, and in float64 the records'
+        # estimates and their ratios of the tree's pmf to the pmf they were chosen with.
+        self.sums = GroupSums.empty()
         # The records of the tables' current window not yet summed: (work-item, code,
-        # values), summed in sum_values' order when the window ends.
+        # values), summed in GroupSums.of_records' order when the window ends.
         self.pending = []
         self._records = None        # the record buffers, kept between launches while learning
 
@@ -132,6 +177,12 @@ class Learner:
     def nbytes(self) -> int:
         """Device bytes at the peak: the tables and the largest record buffer."""
         return self.table.size + self.records_peak_bytes
+
+    @property
+    def host_bytes(self) -> int:
+        """Host bytes of the state: the sums, the table's own rows and the pending records."""
+        return (self.sums.nbytes + self.table_rows.nbytes + self.table_cells.nbytes
+                + sum(a.nbytes for batch in self.pending for a in batch))
 
     def learning(self, sample0: int) -> bool:
         """Do samples from sample0 on still count (LEARNED_UNTIL)?"""
@@ -160,33 +211,27 @@ class Learner:
             self.records_peak_bytes = max(self.records_peak_bytes, RECORD_BYTES * records)
         return self._records
 
-    @property
-    def trials(self) -> np.ndarray:
-        """(CELLS, MAX_GROUPS) uint32: the samples counted per cell and group (modulo 2^32,
-        as the device's uint32 increments were)."""
-        per = self.counts.reshape(CELLS, MAX_GROUPS, 2)
-        return (per[..., 0] + per[..., 1]).astype(np.uint32)
-
-    @property
-    def hits(self) -> np.ndarray:
-        """(CELLS, MAX_GROUPS) uint32: those that brought light."""
-        return self.counts.reshape(CELLS, MAX_GROUPS, 2)[..., 1].astype(np.uint32)
+    def totals(self) -> GroupSums:
+        """The sums so far, the current window's pending records included."""
+        return self.sums + GroupSums.of_records(*self._pending_arrays())
 
     def prepare(self, sample0: int) -> None:
-        import pyopencl as cl
         at = 1 << (min(sample0, LEARNED_UNTIL).bit_length() - 1) if sample0 > 0 else 0
         if at <= self.made_at:
             return
         t0 = time.perf_counter()
         self._sum_pending()
-        trials = self.trials
-        tables = make_tables(self.value_sums.reshape(CELLS, MAX_GROUPS),
-                             self.ratio_sums.reshape(CELLS, MAX_GROUPS), self.layout)
-        cl.enqueue_copy(self.queue, self.table, tables)
-        self.queue.finish()
+        self._set_table(*make_tables(self.sums.keys, self.sums.values, self.sums.ratios,
+                                     self.layout))
         self.made_at = at
-        self.updates.append(Update(at, int(np.count_nonzero(trials.any(axis=1))),
+        self.updates.append(Update(at, int(np.unique(self.sums.keys // MAX_GROUPS).size),
                                    time.perf_counter() - t0))
+
+    def _set_table(self, cells: np.ndarray, rows: np.ndarray) -> None:
+        import pyopencl as cl
+        self.table_cells, self.table_rows = cells, rows
+        cl.enqueue_copy(self.queue, self.table, dense_table(cells, rows))
+        self.queue.finish()
 
     def _pending_arrays(self):
         if not self.pending:
@@ -195,52 +240,47 @@ class Learner:
 
     def _sum_pending(self) -> None:
         if self.pending:
-            v, r = sum_values(*self._pending_arrays())
-            self.value_sums += v
-            self.ratio_sums += r
+            self.sums = self.sums + GroupSums.of_records(*self._pending_arrays())
             self.pending = []
 
+    STATE_KEYS = (("table_cells", np.int64), ("table_rows", np.uint8),
+                  *((f"sum_{f}", np.float64 if f in ("values", "ratios") else np.int64)
+                    for f in GroupSums.FIELDS),
+                  ("pending_items", np.int64), ("pending_codes", np.uint32),
+                  ("pending_values", np.float32))
+
     def state(self) -> dict[str, np.ndarray]:
-        """The tables in use, the counts so far and the index the tables were made at: what
-        a resumed render needs to go on learning as the uninterrupted one did."""
-        import pyopencl as cl
-        table = np.empty((CELLS, MAX_NODES), np.uint8)
-        cl.enqueue_copy(self.queue, table, self.table)
-        self.queue.finish()
-        return {"table": table, "trials": self.trials, "hits": self.hits,
-                "value_sums": self.value_sums.reshape(CELLS, MAX_GROUPS).copy(),
-                "ratio_sums": self.ratio_sums.reshape(CELLS, MAX_GROUPS).copy(),
-                **dict(zip(("pending_items", "pending_codes", "pending_values"),
-                           self._pending_arrays())),
-                "made_at": np.int64(self.made_at)}
+        """The table in use (its own rows), the sums so far, the window's pending records
+        and the index the tables were made at: what a resumed render needs to go on
+        learning as the uninterrupted one did."""
+        out = {"table_cells": self.table_cells.copy(), "table_rows": self.table_rows.copy(),
+               **{f"sum_{f}": a.copy() for f, a in zip(GroupSums.FIELDS, self.sums.arrays())},
+               **dict(zip(("pending_items", "pending_codes", "pending_values"),
+                          self._pending_arrays())),
+               "made_at": np.int64(self.made_at)}
+        return out
 
     def restore(self, state: dict) -> None:
         """Go on from a state() of the same render."""
-        import pyopencl as cl
-        shapes = {"table": (CELLS, MAX_NODES), "trials": (CELLS, MAX_GROUPS),
-                  "hits": (CELLS, MAX_GROUPS), "value_sums": (CELLS, MAX_GROUPS),
-                  "ratio_sums": (CELLS, MAX_GROUPS)}
-        for k in ("pending_items", "pending_codes", "pending_values"):
+        for k, _ in self.STATE_KEYS + (("made_at", np.int64),):
             if k not in state:
                 raise ValueError(f"learned state: no {k}")
-        for k, shape in shapes.items():
-            if k not in state:
-                raise ValueError(f"learned state: no {k}")
-            a = np.asarray(state[k])
-            if a.shape != shape:
-                raise ValueError(f"learned state {k}: shape {a.shape}, expected {shape}")
-        cl.enqueue_copy(self.queue, self.table, np.ascontiguousarray(state["table"], np.uint8))
-        self.queue.finish()
-        trials = np.asarray(state["trials"], np.int64)
-        hits = np.asarray(state["hits"], np.int64)
-        per = self.counts.reshape(CELLS, MAX_GROUPS, 2)
-        per[..., 1] = hits
-        per[..., 0] = (trials - hits) % 2**32   # the misses, as the uint32 counts give them
-        self.value_sums[:] = np.asarray(state["value_sums"], np.float64).ravel()
-        self.ratio_sums[:] = np.asarray(state["ratio_sums"], np.float64).ravel()
-        self.pending = [(np.asarray(state["pending_items"], np.int64),
-                         np.asarray(state["pending_codes"], np.uint32),
-                         np.asarray(state["pending_values"], np.float32).reshape(-1, 2))]
+        st = {k: np.asarray(state[k], t) for k, t in self.STATE_KEYS}
+        rows, cells = st["table_rows"].reshape(-1, MAX_NODES), st["table_cells"].ravel()
+        if rows.shape[0] != cells.size or (cells.size and (cells.min() < 0
+                                                           or cells.max() >= CELLS)):
+            raise ValueError(f"learned state: table rows {rows.shape} for {cells.size} cells "
+                             f"(of {CELLS})")
+        sums = [st[f"sum_{f}"].ravel() for f in GroupSums.FIELDS]
+        if len({a.size for a in sums}) != 1:
+            raise ValueError("learned state: sums of different lengths")
+        if sums[0].size and (np.any(np.diff(sums[0]) <= 0) or sums[0][0] < 0
+                             or sums[0][-1] >= CELLS * MAX_GROUPS):
+            raise ValueError("learned state: sum keys not sorted cells x groups")
+        self._set_table(cells, rows)
+        self.sums = GroupSums(*sums)
+        self.pending = [(st["pending_items"].ravel(), st["pending_codes"].ravel(),
+                         st["pending_values"].reshape(-1, 2))]
         self.made_at = int(state["made_at"])
 
     def record(self) -> dict:
@@ -251,7 +291,7 @@ class Learner:
                 "learned_count_seconds": self.count_seconds,
                 "learned_rendered_again": self.rendered_again,
                 "learned_bytes": self.nbytes,
-                "learned_host_bytes": self.counts.nbytes,
+                "learned_host_bytes": self.host_bytes,
                 "learned_cells": CELLS, "learned_groups": self.layout.num_groups,
                 "learned_nodes": self.layout.num_nodes}
 
@@ -303,7 +343,6 @@ class Recording:
             self.overflow.append((item0 + np.flatnonzero(over), used[over]))
             self.learner.rendered_again += int(np.count_nonzero(over))
             used[over] = 0              # counted when they are rendered again
-        self.learner.counts += count_records(records, used)
         valid = np.arange(self.capacity) < used[:, None]
         rows = item0 + np.arange(items)
         if self.item_rows is not None:
@@ -312,9 +351,7 @@ class Recording:
         if self.defer:
             self.learner.pending.append(batch)
         else:
-            v, r = sum_values(*batch)
-            self.learner.value_sums += v
-            self.learner.ratio_sums += r
+            self.learner.sums = self.learner.sums + GroupSums.of_records(*batch)
         self.counted += int(used.sum())
         self.learner.count_seconds += time.perf_counter() - t0
 

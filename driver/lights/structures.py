@@ -104,9 +104,10 @@ LEARNED = LightStructure(
                     "pmf it was chosen with", writable=True, per_item="2 * learned_capacity",
                     count=lambda t, n: RECORD_BUDGET_BYTES // 6)),
     build=_build_learned,
-    # The tables' making: the counts (kept on the host) and their float64 sums over each
-    # node's groups.
-    host_peak_bytes=lambda t, n: 40 * n + 40 * LEARNED_CELLS * LEARNED_GROUPS)
+    # The layout (per light and per node's groups) and the table's upload copy; a render's
+    # sums grow with the cells it sees (lights.learner.GroupSums).
+    host_peak_bytes=lambda t, n: 40 * n + LEARNED_NODES * LEARNED_GROUPS
+    + LEARNED_CELLS * LEARNED_NODES)
 
 
 LIGHT_STRUCTURES = {s.name: s for s in (ALIAS, TREE, EMITTERS, LEARNED)}

@@ -72,8 +72,12 @@ def test_tables_from_sums():
     values[2, :g], ratios[2, :g] = 50.0, 100  # cell 2: every group alike
     values[3, 0], ratios[3, 0] = 90.0, 9.0    # cell 3: group 0 brings 10 a sample,
     values[3, 1:g], ratios[3, 1:g] = 1.0, 10.0  # the others 0.1
-    t = learned.make_tables(values, ratios, lay)
-    assert t.shape == (8, LEARNED_NODES) and t.dtype == np.uint8
+    keys = np.flatnonzero((values != 0) | (ratios != 0))
+    cells, rows = learned.make_tables(keys, values.ravel()[keys], ratios.ravel()[keys], lay)
+    # Rows only for the cells that got light; the dense table has the tree's own elsewhere.
+    assert list(cells) == [2, 3] and rows.dtype == np.uint8
+    t = learned.dense_table(cells, rows)
+    assert t.shape == (LEARNED_CELLS, LEARNED_NODES) and t.dtype == np.uint8
     # Past the layout's nodes, in an untried cell and in one that got no light: a factor 1.
     assert np.all(t[:, lay.num_nodes:] == LEARNED_FACTOR_ONE)
     assert np.all(t[0] == LEARNED_FACTOR_ONE) and np.all(t[1] == LEARNED_FACTOR_ONE)

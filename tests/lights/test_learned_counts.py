@@ -28,30 +28,48 @@ def test_outcomes_per_sample_bounds_the_integrators():
     assert learner.outcomes_per_sample("path", -1, 5, 1) == 5 + learner.UNBOUNDED_PATH_EXTRA
 
 
-def test_count_records_counts_only_the_used_slots():
-    records = np.array([[7, 7, 3], [1, 0, 0], [5, 9, 9]], np.uint32)
-    used = np.array([2, 1, 0])
-    c = learner.count_records(records, used)
-    assert c.shape == (learner.CODES,) and c.dtype == np.int64
-    assert c[7] == 2 and c[1] == 1 and c.sum() == 3
+def test_group_sums_of_records_and_their_sum():
+    """Sums per (cell, group) only where records fell, in the records' order by work-item;
+    a later window's added key by key, as a dense running sum would."""
+    rows = np.array([2, 0, 2, 1, 0])
+    code = lambda cell, group, arrived: (cell * LEARNED_GROUPS + group) << 1 | arrived
+    codes = np.array([code(5, 1, 1), code(5, 1, 0), code(0, 3, 1), code(5, 1, 1),
+                      code(0, 3, 0)], np.uint32)
+    values = np.array([[1, 10], [2, 20], [3, 30], [4, 40], [5, 50]], np.float32)
+    a = learner.GroupSums.of_records(rows, codes, values)
+    k53, k03 = 5 * LEARNED_GROUPS + 1, 3
+    assert list(a.keys) == [k03, k53]
+    assert list(a.trials) == [2, 3] and list(a.hits) == [1, 2]
+    assert list(a.values) == [3 + 5, 2 + 4 + 1] and list(a.ratios) == [80, 70]
+    b = learner.GroupSums.of_records(np.array([0]), np.array([code(9, 0, 1)], np.uint32),
+                                     np.array([[0.5, 1.0]], np.float32))
+    c = a + b
+    assert list(c.keys) == [k03, k53, 9 * LEARNED_GROUPS]
+    assert list(c.trials) == [2, 3, 1] and list(c.values) == [8, 7, 0.5]
+    dense = c.dense("hits")
+    assert dense.shape == (LEARNED_CELLS, LEARNED_GROUPS) and dense.sum() == 4
+    assert dense[5, 1] == 2 and dense[9, 0] == 1
 
 
-def test_counts_are_uint32_and_restore_keeps_them(ctx_factory, rooms):
-    """trials and hits from the code counts, wrapping past 2^32 as the device's uint32 did,
-    and a state restored gives back the same trials and hits."""
+def test_a_restored_state_is_the_same_state(ctx_factory, rooms):
+    """state() then restore() gives back the sums, the table's rows and the pending records;
+    a state whose keys are out of order is refused."""
     import pyopencl as cl
     from manylights.lights.learned import layout_of
     ctx = ctx_factory()
-    lay = layout_of(rooms)
-    a = learner.Learner(ctx, cl.CommandQueue(ctx), lay, per_sample=1)
-    code = (3 * LEARNED_GROUPS + 2) * 2
-    a.counts[code] = 2**32 + 5           # misses of (cell 3, group 2)
-    a.counts[code + 1] = 7               # hits
-    assert a.trials[3, 2] == 12 and a.hits[3, 2] == 7
-    assert a.trials.shape == a.hits.shape == (LEARNED_CELLS, LEARNED_GROUPS)
-    b = learner.Learner(ctx, cl.CommandQueue(ctx), lay, per_sample=1)
-    b.restore(a.state())
-    assert np.array_equal(b.trials, a.trials) and np.array_equal(b.hits, a.hits)
+    opts = RenderOptions("learned")
+    r = DeviceScene(rooms).renderer(opts)
+    st = render(rooms, opts, spp=3, seed=1, renderer=r).accumulator.learned
+    assert st["sum_keys"].size and st["pending_codes"].size and st["table_cells"].size
+    b = learner.Learner(ctx, cl.CommandQueue(ctx), layout_of(rooms), per_sample=1)
+    b.restore(st)
+    again = b.state()
+    assert set(again) == set(st)
+    for k in st:
+        assert np.array_equal(again[k], st[k]), k
+    bad = dict(st, sum_keys=st["sum_keys"][::-1].copy())
+    with pytest.raises(ValueError, match="sorted"):
+        b.restore(bad)
 
 
 def _render(scene, options, **kw):
@@ -63,7 +81,7 @@ def _render(scene, options, **kw):
 def _same(a, b):
     (ra, sa), (rb, sb) = a, b
     assert np.array_equal(ra.mean, rb.mean) and np.array_equal(ra.variance, rb.variance)
-    for k in ("table", "trials", "hits", "made_at"):
+    for k in sa:
         assert np.array_equal(sa[k], sb[k]), k
 
 
@@ -74,7 +92,7 @@ def test_records_that_do_not_fit_are_counted_when_rendered_again(rooms, monkeypa
     again, and the counts, the tables and the image are those of a share that fits."""
     opts = RenderOptions("learned", integrator="path", max_depth=-1)
     whole = _render(rooms, opts, device_sums=device_sums)
-    assert whole[1]["trials"].sum() > 0
+    assert whole[1]["sum_trials"].sum() > 0
     monkeypatch.setattr(learner, "outcomes_per_sample", lambda *a: 1)
     tight = _render(rooms, opts, device_sums=device_sums)
     assert tight[0].metadata["learned_rendered_again"] > rooms.sensor.width
@@ -101,20 +119,24 @@ def test_hits_are_the_shadow_rays_that_arrived(rooms, kw):
     opts = RenderOptions("learned", **kw)
     r = DeviceScene(rooms).renderer(opts)
     res = render(rooms, opts, spp=LEARNED_UNTIL, seed=2, renderer=r)
-    st = res.accumulator.learned
+    t = r.last_learner.totals()
     free = res.metadata["shadow_rays"] - res.metadata["shadow_rays_blocked"]
     assert free > 0
-    assert int(st["hits"].sum(dtype=np.int64)) == free
-    assert int(st["trials"].sum(dtype=np.int64)) >= res.metadata["shadow_rays"]
+    assert int(t.hits.sum()) == free
+    assert int(t.trials.sum()) >= res.metadata["shadow_rays"]
 
 
 def test_nothing_is_recorded_after_the_window(rooms):
-    """Past LEARNED_UNTIL the launches have no records (NULL) and the counts stay."""
+    """Past LEARNED_UNTIL the launches have no records (NULL) and the sums stay (the
+    window's last records summed when the last table was made)."""
     opts = RenderOptions("learned")
     r = DeviceScene(rooms).renderer(opts)
-    a = render(rooms, opts, spp=LEARNED_UNTIL, seed=4, renderer=r).accumulator.learned
-    b = render(rooms, opts, spp=4 * LEARNED_UNTIL, seed=4, renderer=r).accumulator.learned
-    assert np.array_equal(a["trials"], b["trials"]) and np.array_equal(a["hits"], b["hits"])
+    render(rooms, opts, spp=LEARNED_UNTIL, seed=4, renderer=r)
+    a = r.last_learner.totals()
+    render(rooms, opts, spp=4 * LEARNED_UNTIL, seed=4, renderer=r)
+    assert not r.last_learner.pending
+    for x, y in zip(a.arrays(), r.last_learner.sums.arrays()):
+        assert np.array_equal(x, y)
     assert r.last_learner._records is None        # the record buffer is freed
 
 
@@ -127,23 +149,12 @@ def test_value_sums_are_the_estimates_and_the_tree_ratios(rooms):
     opts = RenderOptions("learned", mis=False)
     r = DeviceScene(rooms).renderer(opts)
     res = render(rooms, opts, spp=1, seed=6, renderer=r)
-    st = res.accumulator.learned
+    t = r.last_learner.totals()
     lum = res.mean.reshape(-1, 3) @ np.array([0.2126, 0.7152, 0.0722])
     assert lum.sum() > 0
-    values, ratios = summed(st)
-    np.testing.assert_allclose(values.sum(), lum.sum(), rtol=1e-5)
-    trials = st["trials"].astype(np.float64).ravel()
-    np.testing.assert_allclose(ratios, trials, rtol=1e-5, atol=0)
+    np.testing.assert_allclose(t.values.sum(), lum.sum(), rtol=1e-5)
+    np.testing.assert_allclose(t.ratios, t.trials, rtol=1e-5, atol=0)
     # Later samples are chosen by trained tables: their ratios differ from 1.
-    res8 = render(rooms, opts, spp=LEARNED_UNTIL, seed=6, renderer=r)
-    st8 = res8.accumulator.learned
-    t8 = st8["trials"].astype(np.float64).ravel()
-    assert np.abs(summed(st8)[1] - t8).max() > 0.01 * t8.max()
-
-
-def summed(state):
-    """A learned state's value and ratio sums per (cell, group), its window's pending
-    records included."""
-    v, r = learner.sum_values(state["pending_items"], state["pending_codes"],
-                              state["pending_values"])
-    return state["value_sums"].ravel() + v, state["ratio_sums"].ravel() + r
+    render(rooms, opts, spp=LEARNED_UNTIL, seed=6, renderer=r)
+    t8 = r.last_learner.totals()
+    assert np.abs(t8.ratios - t8.trials).max() > 0.01 * t8.trials.max()
