@@ -58,10 +58,10 @@ TREE_IMPORTANCE_MAX = _c("TREE_IMPORTANCE_MAX", 2.0**126,
                          "child's weight) stays finite")
 
 # The learned estimator (manylights.lights.learned, cl/lights/learned.cl).
-LEARNED_GROUPS = _c("LEARNED_GROUPS", 32,
+LEARNED_GROUPS = _c("LEARNED_GROUPS", 256,
                     "Most groups of lights (nodes of a cut of the light tree) whose shadow "
                     "rays a cell counts")
-LEARNED_NODES = _c("LEARNED_NODES", 64,
+LEARNED_NODES = _c("LEARNED_NODES", 512,
                    "Entries of a cell's table: a factor for each node of the tree down to "
                    "the cut (the nodes are in breadth-first order)")
 LEARNED_CELLS = _c("LEARNED_CELLS", 1 << 14,

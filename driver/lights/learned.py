@@ -41,8 +41,10 @@ from manylights.constants import (LEARNED_CELLS as CELLS, LEARNED_FACTOR_MIN as 
                                   LEARNED_NODES as MAX_NODES, LEARNED_UNTIL)
 from manylights.lights.tree import last_light_tree
 
-# Cells along the scene's longest side.
-GRID_RESOLUTION = 128
+# Cells along the scene's longest side. Coarse: a cell pools the learning window's samples
+# of a whole region (a room, a wall), and with 256 groups a finer cell has too few samples a
+# group to rank them (docs/visibility.md has the sweep of resolutions and cuts).
+GRID_RESOLUTION = 16
 # The prior of a node's factor: as if PRIOR_SAMPLES samples at the cell's mean had been
 # counted below it before any was, so that a few unlucky (or lucky) samples do not decide it.
 PRIOR_SAMPLES = 16.0
