@@ -64,8 +64,15 @@ LEARNED_GROUPS = _c("LEARNED_GROUPS", 256,
 LEARNED_NODES = _c("LEARNED_NODES", 512,
                    "Entries of a cell's table: a factor for each node of the tree down to "
                    "the cut (the nodes are in breadth-first order)")
-LEARNED_CELLS = _c("LEARNED_CELLS", 1 << 14,
-                   "Cells of the hashed grid over shading points (a power of two)")
+LEARNED_CELLS = _c("LEARNED_CELLS", 1 << 17,
+                   "Cells of the hashed grid over shading points, at its finest level (a "
+                   "power of two, at least 8^(LEARNED_LEVELS - 1))")
+LEARNED_ROWS = _c("LEARNED_ROWS", 1 << 14,
+                  "Most cells with factors of their own (a row of the table); the others "
+                  "have the tree's own weights")
+LEARNED_LEVELS = _c("LEARNED_LEVELS", 3,
+                    "Levels of the learned estimator's grid, each twice as fine as the one "
+                    "before: a cell's samples are pooled with its parents'")
 LEARNED_UNTIL = _c("LEARNED_UNTIL", 8,
                    "Samples per pixel the learned estimator learns from: the tables made at "
                    "this index are kept for the rest of the render, and its later samples "

@@ -16,7 +16,7 @@ from manylights.renderer.scene_params import scene_view
 
 # The scene a light sampler reads; the Scene's other fields are NULL (scene_params.scene_view).
 VIEW = scene_view(["lights", "alias", "tree", "tree_frame", "tree_trails", "cdf", "num_lights",
-                   "learned_light_group", "learned_grid", "learned_table"])
+                   "learned_light_group", "learned_grid", "learned_rows", "learned_table"])
 
 KERNEL = """
 inline ShadingPoint test_point(global const float *points, int k)
@@ -84,16 +84,24 @@ class SamplerHarness:
                 self.values[k] = cl.Buffer(ctx, ro, hostbuf=np.ascontiguousarray(a))
         self.values["num_lights"] = self.n
         if "learned" in spec.structures:
-            # A frozen learned state: every cell's factors drawn at random over their range.
-            self.set_learned_table(np.random.default_rng(learned_seed).integers(
-                LEARNED_FACTOR_MIN, LEARNED_FACTOR_ONE + 1, (LEARNED_CELLS, LEARNED_NODES),
-                dtype=np.uint8))
+            # A frozen learned state: 64 rows of factors drawn at random over their range,
+            # each cell on one of them at random.
+            rng = np.random.default_rng(learned_seed)
+            self.set_learned_table(
+                rng.integers(LEARNED_FACTOR_MIN, LEARNED_FACTOR_ONE + 1, (64, LEARNED_NODES),
+                             dtype=np.uint8),
+                rng.integers(0, 64, LEARNED_CELLS, dtype=np.int32))
 
-    def set_learned_table(self, table):
-        """The learned estimator's per-cell factors ((LEARNED_CELLS, LEARNED_NODES) uint8)."""
+    def set_learned_table(self, table, row_of=None):
+        """The learned estimator's factors: rows ((R, LEARNED_NODES) uint8) and each cell's
+        row ((LEARNED_CELLS,) int32; default every cell on row 0)."""
         mf = cl.mem_flags
+        if row_of is None:
+            row_of = np.zeros(LEARNED_CELLS, np.int32)
         self.values["learned_table"] = cl.Buffer(self.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR,
                                                  hostbuf=np.ascontiguousarray(table, np.uint8))
+        self.values["learned_rows"] = cl.Buffer(self.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR,
+                                                hostbuf=np.ascontiguousarray(row_of, np.int32))
 
     def _points(self, points):
         mf = cl.mem_flags

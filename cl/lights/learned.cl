@@ -7,7 +7,11 @@
  * sample's outcome is recorded for its cell and its light's group. Needs lights/tree_descent.cl
  * before it; lights/select_one.cl sends the shadow ray. */
 
-/* The cell of (p, n): grid coordinates and the normal's dominant signed axis, hashed. */
+/* The cell of (p, n) at the finest of LEARNED_LEVELS grids, each twice as fine as the one
+ * before: the coarsest cell's coordinates and the normal's dominant signed axis, hashed,
+ * above three bits (x, y, z) per finer level saying which half of its parent the point is
+ * in. So cell >> 3 is the parent's cell, and the host pools a cell's samples with its
+ * parents' (manylights/lights/learned.py). */
 inline uint learned_cell(const Scene *s, float3 p, float3 n)
 {
     float4 g = vload4(0, s->learned_grid);
@@ -16,18 +20,23 @@ inline uint learned_cell(const Scene *s, float3 p, float3 n)
     float3 a = fabs(n);
     uint face = a.x >= a.y && a.x >= a.z ? (n.x < 0.0f ? 1u : 0u)
               : (a.y >= a.z ? (n.y < 0.0f ? 3u : 2u) : (n.z < 0.0f ? 5u : 4u));
-    uint h = ix * 0x8da6b343u ^ iy * 0xd8163841u ^ iz * 0xcb1ab31fu ^ face * 0x9e3779b9u;
+    const uint fine = LEARNED_LEVELS - 1;
+    uint cx = ix >> fine, cy = iy >> fine, cz = iz >> fine;
+    uint h = cx * 0x8da6b343u ^ cy * 0xd8163841u ^ cz * 0xcb1ab31fu ^ face * 0x9e3779b9u;
     h ^= h >> 16;                      /* murmur3's finaliser */
     h *= 0x85ebca6bu;
     h ^= h >> 13;
     h *= 0xc2b2ae35u;
     h ^= h >> 16;
+    for (int l = (int)fine - 1; l >= 0; --l)
+        h = h << 3 | ((ix >> l) & 1u) << 2 | ((iy >> l) & 1u) << 1 | ((iz >> l) & 1u);
     return h & (uint)(LEARNED_CELLS - 1);
 }
 
+/* A cell's factors: its row of the table (row 0, every factor 1, for a cell without one). */
 inline global const uchar *learned_factors(const Scene *s, uint cell)
 {
-    return s->learned_table + (size_t)cell * (size_t)LEARNED_NODES;
+    return s->learned_table + (size_t)s->learned_rows[cell] * (size_t)LEARNED_NODES;
 }
 
 inline int learned_num_factored(const Scene *s)

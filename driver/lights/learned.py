@@ -2,18 +2,20 @@
 during the render from the shadow rays' outcomes (cl/lights/learned.cl samples with it).
 
 What is learned. Shading points are binned into cells of a hashed grid over position and the
-normal's dominant signed axis (the two faces of a wall fall in different cells). The lights
-are split into groups by a cut of the light tree (every node at depth `cut_depth`, and the
-leaves above it). Every next-event sample of the learning window leaves a record
+normal's dominant signed axis (the two faces of a wall fall in different cells), at
+LEARNED_LEVELS resolutions, each cell's parent twice as coarse: a cell's estimates lean on its
+parent's where it has few samples of its own (make_tables). The lights are split into groups
+by a cut of the light tree (every node at depth `cut_depth`, and the leaves above it). Every next-event sample of the learning window leaves a record
 (manylights.lights.learner, which also holds a render's state): its (cell, group), whether
 its light arrived, its estimate (luminance) and the ratio of the tree's own pmf of its light
 to the pmf it was chosen with. From their sums the host estimates, for every node x of the
 tree down to the cut, what the lights below x bring to the cell per unit of the tree's
 probability of choosing below x, a_x (make_tables), and stores it per cell as a byte
 relative to the cell's largest: the factor k / 255 on that node's importance, k at least
-LEARNED_FACTOR_MIN. Weighing the tree by a_x sends its choices where the light comes from:
-it corrects both the importance bounds (which overrate a cluster of lights near the point)
-and visibility (a node whose samples were blocked brings nothing). The ratio makes the
+LEARNED_FACTOR_MIN (only the finest cells have tables: the coarser ones are priors).
+Weighing the tree by a_x sends its choices where the light comes from: it corrects both the
+importance bounds (which overrate a cluster of lights near the point) and visibility (a node
+whose samples were blocked brings nothing). The ratio makes the
 estimate right whatever tables chose the samples: the sum of ratios below x estimates how
 often the tree alone would have chosen below x.
 
@@ -38,15 +40,18 @@ import numpy as np
 
 from manylights.constants import (LEARNED_CELLS as CELLS, LEARNED_FACTOR_MIN as FACTOR_MIN,
                                   LEARNED_FACTOR_ONE as FACTOR_ONE, LEARNED_GROUPS as MAX_GROUPS,
-                                  LEARNED_NODES as MAX_NODES, LEARNED_UNTIL)
+                                  LEARNED_LEVELS as LEVELS, LEARNED_NODES as MAX_NODES,
+                                  LEARNED_ROWS as MAX_ROWS, LEARNED_UNTIL)
 from manylights.lights.tree import last_light_tree
 
-# Cells along the scene's longest side. Coarse: a cell pools the learning window's samples
-# of a whole region (a room, a wall), and with 256 groups a finer cell has too few samples a
-# group to rank them (docs/visibility.md has the sweep of resolutions and cuts).
-GRID_RESOLUTION = 16
-# The prior of a node's factor: as if PRIOR_SAMPLES samples at the cell's mean had been
-# counted below it before any was, so that a few unlucky (or lucky) samples do not decide it.
+# Cells along the scene's longest side at the finest level (the coarsest has
+# GRID_RESOLUTION >> (LEVELS - 1)). A cell pools its samples with its parents' (make_tables),
+# so where a fine cell has few samples a group its parents rank them, and where it has many
+# it ranks them itself (docs/visibility.md has the sweep of resolutions and cuts).
+GRID_RESOLUTION = 32
+# The prior of a node's factor: as if PRIOR_SAMPLES samples at the parent cell's estimate (at
+# the coarsest level, the cell's mean) had been counted below it before any was, so that a
+# few unlucky (or lucky) samples do not decide it.
 PRIOR_SAMPLES = 16.0
 
 
@@ -65,6 +70,8 @@ class LearnedLayout:
     # (the second is the next node), else -1. Children come after their parents.
     node_group: np.ndarray | None = None
     node_child: np.ndarray | None = None
+    # The interior nodes down to the cut, by depth (a list of int64 arrays, the root's first).
+    interior_by_depth: list | None = None
 
     @property
     def num_groups(self) -> int:
@@ -106,8 +113,8 @@ def build_layout(tree, bounds_min, bounds_max, max_groups: int = MAX_GROUPS,
                  resolution: int = GRID_RESOLUTION) -> LearnedLayout:
     """The learned estimator's groups from a LightTree (lights.tree) and its grid over the
     box [bounds_min, bounds_max] of the scene."""
-    if cells & (cells - 1) or cells < 1:
-        raise ValueError(f"cells must be a power of two (got {cells})")
+    if cells & (cells - 1) or cells < 8 ** (LEVELS - 1):
+        raise ValueError(f"cells must be a power of two, at least 8^{LEVELS - 1} (got {cells})")
     depths = node_depths(tree)
     is_leaf, child = tree.is_leaf, tree.child
     cut = choose_cut_depth(depths, is_leaf, max_groups, max_nodes)
@@ -144,8 +151,10 @@ def build_layout(tree, bounds_min, bounds_max, max_groups: int = MAX_GROUPS,
     grid = np.array([lo[0], lo[1], lo[2], 1.0 / cell, num_nodes, 0, 0, 0], np.float32)
     node_child = np.where((depths[:num_nodes] < cut) & ~is_leaf[:num_nodes],
                           child[:num_nodes], -1)
+    interior_by_depth = [np.flatnonzero((node_child >= 0) & (depths[:num_nodes] == d))
+                         for d in range(cut)]
     return LearnedLayout(cut, num_nodes, group_node, light_group, node_groups, cells, grid,
-                         group_of_node[:num_nodes], node_child)
+                         group_of_node[:num_nodes], node_child, interior_by_depth)
 
 
 def learning_boundaries(spp: int) -> list[int]:
@@ -181,66 +190,108 @@ def make_tables(keys: np.ndarray, value_sums: np.ndarray, ratio_sums: np.ndarray
     `keys` cell * MAX_GROUPS + group, beside each the sum of the records' estimates and that
     of their ratios of the tree's pmf to the pmf they were chosen with): (cells,) int64 and
     (cells, MAX_NODES) uint8 rows; every other cell keeps FACTOR_ONE (dense_table). For each
-    node x down to the cut, over the groups below it:
+    node x down to the cut, over the groups below it, at the coarsest level:
 
         a_x = (sum of estimates + PRIOR m) / (sum of ratios + PRIOR),
 
-    m the cell's own (sum of estimates) / (sum of ratios). The sum of the estimates of the
-    samples below x estimates what the lights below x bring to the cell (C_x), that of the
-    ratios how often the tree alone would have chosen below x (P_x), so a_x ~ C_x / P_x:
-    weighing the tree's importance by it sends the choices where the light comes from, its
-    visibility included (a node whose samples were all blocked gets a small factor). PRIOR
-    pseudo-samples at the cell's mean keep a node of few samples near it. Stored relative to
-    the cell's largest, round(255 a_x / max a), at least FACTOR_MIN; a cell whose samples
-    brought nothing keeps FACTOR_ONE (the tree's own weights)."""
+    m the cell's own (sum of estimates) / (sum of ratios), and at each finer level the same
+    with the parent cell's a_x in place of m (a cell's parent is cell >> 3, its sums those of
+    its children: cl/lights/learned.cl's hash). The sum of the estimates of the samples below
+    x estimates what the lights below x bring to the cell (C_x), that of the ratios how
+    often the tree alone would have chosen below x (P_x), so a_x ~ C_x / P_x: weighing the
+    tree's importance by it sends the choices where the light comes from, its visibility
+    included (a node whose samples were all blocked gets a small factor). The PRIOR
+    pseudo-samples keep a node of few samples near its parent cell's estimate. Stored for the
+    finest cells relative to the cell's largest, round(255 a_x / max a), at least FACTOR_MIN;
+    a cell whose estimates are all 0 keeps FACTOR_ONE (the tree's own weights). At most
+    MAX_ROWS cells get rows: those the tree would have sampled most (largest P_root)."""
     g = layout.num_groups
     keys = np.asarray(keys, np.int64)
-    cell_of, group_of = keys // MAX_GROUPS, keys % MAX_GROUPS
-    keep = group_of < g
-    cell_of, group_of = cell_of[keep], group_of[keep]
+    keep = (keys % MAX_GROUPS) < g
+    keys = keys[keep]
     value_sums = np.asarray(value_sums, np.float64)[keep]
     ratio_sums = np.asarray(ratio_sums, np.float64)[keep]
-    # Only the cells that have samples with a ratio (all of them, ratios being positive).
-    cells = np.unique(cell_of[ratio_sums != 0])
+    # The sums at each level, finest first: a parent's are its children's, added in the
+    # order of their keys (np.bincount adds in input order).
+    levels = [(keys, value_sums, ratio_sums)]
+    for _ in range(LEVELS - 1):
+        k, v, r = levels[-1]
+        parent = (k // MAX_GROUPS >> 3) * MAX_GROUPS + k % MAX_GROUPS
+        u, inv = np.unique(parent, return_inverse=True)
+        inv = inv.ravel()
+        levels.append((u, np.bincount(inv, weights=v, minlength=u.size),
+                       np.bincount(inv, weights=r, minlength=u.size)))
+    above = None                  # (cells, a (nodes, cells)) of the level above
+    for level in range(LEVELS - 1, -1, -1):
+        k, v, r = levels[level]
+        cells, a, p_root = _level_estimates(k, v, r, layout, above)
+        above = (cells, a)
+    top = a.max(axis=0)
+    lit = top > 0
+    cells, a, top, p_root = cells[lit], a[:, lit], top[lit], p_root[lit]
+    if cells.size > MAX_ROWS:
+        pick = np.sort(np.argsort(-p_root, kind="stable")[:MAX_ROWS])
+        cells, a, top = cells[pick], a[:, pick], top[pick]
+    a = a / top
+    a *= FACTOR_ONE
+    np.rint(a, out=a)
+    np.clip(a, FACTOR_MIN, FACTOR_ONE, out=a)
+    rows = np.full((cells.size, MAX_NODES), FACTOR_ONE, np.uint8)
+    rows[:, :layout.num_nodes] = a.T.astype(np.uint8)
+    return cells.astype(np.int64), rows
+
+
+def _level_estimates(keys, value_sums, ratio_sums, layout, above):
+    """One level's cells (those with samples), their a_x ((nodes, cells) float64) and their
+    P at the root: with PRIOR pseudo-samples at the cell's mean (above None: the coarsest
+    level) or at the parent's a_x (above: the parent level's (cells, a))."""
+    g = layout.num_groups
+    cell_of, group_of = keys // MAX_GROUPS, keys % MAX_GROUPS
+    cells = np.unique(cell_of)
     row = np.searchsorted(cells, cell_of)
-    has = row < cells.size
-    has[has] = cells[row[has]] == cell_of[has]
-    out_cells, out_rows = [], []
+    if above is not None:
+        parent_row = np.searchsorted(above[0], cells >> 3)
+    out = np.empty((layout.num_nodes, cells.size))
+    p_root = np.empty(cells.size)
     # Cells in chunks, so that the dense (chunk, groups) and (nodes, chunk) sums stay small.
     chunk = 1024
     for c0 in range(0, cells.size, chunk):
         c1 = min(cells.size, c0 + chunk)
-        sel = has & (row >= c0) & (row < c1)
+        sel = (row >= c0) & (row < c1)
         v = np.zeros((c1 - c0, g))
         r = np.zeros((c1 - c0, g))
         v[row[sel] - c0, group_of[sel]] = value_sums[sel]
         r[row[sel] - c0, group_of[sel]] = ratio_sums[sel]
         c, p = node_sums(v, layout), node_sums(r, layout)
-        lit = c[0] > 0                                     # node 0 is the root: every group
-        if not lit.any():
-            continue
-        c, p = c[:, lit], p[:, lit]
-        m = c[0] / p[0]
-        a = (c + PRIOR_SAMPLES * m) / (p + PRIOR_SAMPLES)  # (nodes, lit cells)
-        a /= a.max(axis=0)
-        a *= FACTOR_ONE
-        np.rint(a, out=a)
-        np.clip(a, FACTOR_MIN, FACTOR_ONE, out=a)
-        rows = np.full((a.shape[1], MAX_NODES), FACTOR_ONE, np.uint8)
-        rows[:, :layout.num_nodes] = a.T.astype(np.uint8)
-        out_cells.append(cells[c0:c1][lit])
-        out_rows.append(rows)
-    if not out_cells:
-        return np.zeros(0, np.int64), np.zeros((0, MAX_NODES), np.uint8)
-    return np.concatenate(out_cells).astype(np.int64), np.concatenate(out_rows)
+        if above is None:
+            with np.errstate(invalid="ignore", divide="ignore"):
+                prior = np.where(p[0] > 0, c[0] / p[0], 0.0)[None, :]
+        else:
+            prior = above[1][:, parent_row[c0:c1]]
+        out[:, c0:c1] = (c + PRIOR_SAMPLES * prior) / (p + PRIOR_SAMPLES)
+        p_root[c0:c1] = p[0]
+    return cells, out, p_root
 
 
 def dense_table(cells: np.ndarray, rows: np.ndarray) -> np.ndarray:
-    """(CELLS, MAX_NODES) uint8: the device's table, the rows of make_tables at their
-    cells and FACTOR_ONE (the tree's own weights) everywhere else."""
+    """(CELLS, MAX_NODES) uint8: the table as every cell's row, the rows of make_tables at
+    their cells and FACTOR_ONE (the tree's own weights) everywhere else (for tests: the
+    device has table_buffers')."""
     out = np.full((CELLS, MAX_NODES), FACTOR_ONE, np.uint8)
     out[np.asarray(cells, np.int64)] = rows
     return out
+
+
+def table_buffers(cells: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The device's table: (CELLS,) int32 each cell's row, and the rows (1 + len(cells),
+    MAX_NODES) uint8, row 0 every factor 1 (the tree's own weights) for the cells without
+    one of their own."""
+    row_of = np.zeros(CELLS, np.int32)
+    row_of[np.asarray(cells, np.int64)] = np.arange(1, len(cells) + 1, dtype=np.int32)
+    table = np.empty((len(cells) + 1, MAX_NODES), np.uint8)
+    table[0] = FACTOR_ONE
+    table[1:] = rows
+    return row_of, table
 
 
 def node_sums(group_sums: np.ndarray, layout: LearnedLayout) -> np.ndarray:
@@ -248,13 +299,13 @@ def node_sums(group_sums: np.ndarray, layout: LearnedLayout) -> np.ndarray:
     a parent the sum of its two children: elementwise float64 additions in a fixed order
     (a matrix product's order depends on the BLAS), so the same tables on every machine."""
     out = np.empty((layout.num_nodes, group_sums.shape[0]))
-    for x in range(layout.num_nodes - 1, -1, -1):
-        g = layout.node_group[x]
-        if g >= 0:
-            out[x] = group_sums[:, g]
-        else:
-            a = layout.node_child[x]
-            np.add(out[a], out[a + 1], out=out[x])
+    groups = np.flatnonzero(layout.node_group >= 0)
+    out[groups] = group_sums[:, layout.node_group[groups]].T
+    # The interior nodes a depth at a time, deepest first: every child is done before its
+    # parent, and each parent is one addition of its two children.
+    for interior in layout.interior_by_depth[::-1]:
+        a = layout.node_child[interior]
+        out[interior] = out[a] + out[a + 1]
     return out
 
 
@@ -280,10 +331,12 @@ def layout_of(scene) -> LearnedLayout:
 
 def layout_buffers(lay: LearnedLayout) -> dict[str, np.ndarray]:
     """The learned structure's buffers (lights.structures.LEARNED): the groups and the grid,
-    and one-element placeholders for the tables and the records, which each render has its
-    own of (lights.learner.Learner)."""
+    an untrained table (every cell on row 0, the tree's own weights) and one-element
+    placeholders for the records; each render has its own table and records
+    (lights.learner.Learner)."""
     group = lay.light_group if len(lay.light_group) else np.full(1, -1, np.int32)
+    row_of, table = table_buffers(np.zeros(0, np.int64), np.zeros((0, MAX_NODES), np.uint8))
     return {"learned_light_group": group, "learned_grid": lay.grid,
-            "learned_table": np.full((1, MAX_NODES), FACTOR_ONE, np.uint8),
+            "learned_rows": row_of, "learned_table": table,
             "learned_records": np.zeros(1, np.uint32),
             "learned_values": np.zeros(2, np.float32)}

@@ -37,7 +37,7 @@ import numpy as np
 from manylights.constants import (LEARNED_CELLS as CELLS,
                                   LEARNED_GROUPS as MAX_GROUPS, LEARNED_NODES as MAX_NODES,
                                   LEARNED_UNTIL)
-from manylights.lights.learned import LearnedLayout, dense_table, make_tables
+from manylights.lights.learned import LearnedLayout, make_tables, table_buffers
 
 # A launch's records at most: bounds the learning window's device memory. A record is a
 # uint code and two floats.
@@ -154,17 +154,14 @@ class Learner:
     updates: list = field(default_factory=list)
     count_seconds: float = 0.0      # host time: reading the records back and counting them
     records_peak_bytes: int = 0
+    table_peak_bytes: int = 0
     rendered_again: int = 0         # work-items rendered again for records that did not fit
 
     def __post_init__(self):
-        import pyopencl as cl
-        mf = cl.mem_flags
-        self.table = cl.Buffer(self.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR,
-                               hostbuf=dense_table(np.zeros(0, np.int64),
-                                                   np.zeros((0, MAX_NODES), np.uint8)))
-        # The rows of the table in use that are not the tree's own (make_tables).
-        self.table_cells = np.zeros(0, np.int64)
-        self.table_rows = np.zeros((0, MAX_NODES), np.uint8)
+        self.table = self.rows = None
+        # The cells of the table in use that have rows of their own, and the rows
+        # (make_tables); every other cell has the tree's own weights.
+        self._set_table(np.zeros(0, np.int64), np.zeros((0, MAX_NODES), np.uint8))
         # Per (cell, group) where records fell: trials, hits, and in float64 the records'
         # estimates and their ratios of the tree's pmf to the pmf they were chosen with.
         self.sums = GroupSums.empty()
@@ -175,8 +172,8 @@ class Learner:
 
     @property
     def nbytes(self) -> int:
-        """Device bytes at the peak: the tables and the largest record buffer."""
-        return self.table.size + self.records_peak_bytes
+        """Device bytes at the peak: the table and the largest record buffer."""
+        return self.table_peak_bytes + self.records_peak_bytes
 
     @property
     def host_bytes(self) -> int:
@@ -230,8 +227,16 @@ class Learner:
     def _set_table(self, cells: np.ndarray, rows: np.ndarray) -> None:
         import pyopencl as cl
         self.table_cells, self.table_rows = cells, rows
-        cl.enqueue_copy(self.queue, self.table, dense_table(cells, rows))
+        row_of, table = table_buffers(cells, rows)
+        mf = cl.mem_flags
+        if self.rows is None:
+            self.rows = cl.Buffer(self.ctx, mf.READ_ONLY, row_of.nbytes)
+        cl.enqueue_copy(self.queue, self.rows, row_of)
+        if self.table is None or self.table.size < table.nbytes:
+            self.table = cl.Buffer(self.ctx, mf.READ_ONLY, table.nbytes)
+        cl.enqueue_copy(self.queue, self.table, table)
         self.queue.finish()
+        self.table_peak_bytes = max(self.table_peak_bytes, self.table.size + self.rows.size)
 
     def _pending_arrays(self):
         if not self.pending:
@@ -317,7 +322,8 @@ class Recording:
 
     @property
     def args(self) -> dict:
-        return {"learned_table": self.learner.table, "learned_records": self.buffer,
+        return {"learned_table": self.learner.table, "learned_rows": self.learner.rows,
+                "learned_records": self.buffer,
                 "learned_values": self.values, "learned_capacity": self.capacity}
 
     def collect(self, item0: int, items: int, event, counters_buf, counter: int,

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from manylights.accel.bvh import build_bvh
-from manylights.constants import LEARNED_CELLS, LEARNED_GROUPS, LEARNED_NODES
+from manylights.constants import LEARNED_CELLS, LEARNED_GROUPS, LEARNED_NODES, LEARNED_ROWS
 from manylights.accel.wide_bvh import (TRIANGLE_PACKET, WIDE_BVH_NODE, build_emitter_bvh,
                                        estimated_nodes, estimated_slots)
 from manylights.lights.alias import build_alias_table
@@ -93,8 +93,10 @@ LEARNED = LightStructure(
                     count=lambda t, n: max(n, 1)),
              buffer("learned_grid", "float", "origin x, y, z, 1 / cell size, the table's nodes",
                     count=lambda t, n: 8),
-             buffer("learned_table", "uchar", "per cell: a factor on each node's importance",
-                    count=lambda t, n: LEARNED_CELLS * LEARNED_NODES),
+             buffer("learned_rows", "int", "per cell: its row of learned_table (0: the tree's "
+                    "own weights)", count=lambda t, n: LEARNED_CELLS),
+             buffer("learned_table", "uchar", "per row: a factor on each node's importance",
+                    count=lambda t, n: (LEARNED_ROWS + 1) * LEARNED_NODES),
              buffer("learned_records", "uint", "while the render learns: this work-item's "
                     "next-event outcomes, learned_capacity of them at most (NULL otherwise)",
                     writable=True, per_item="learned_capacity",
@@ -107,7 +109,7 @@ LEARNED = LightStructure(
     # The layout (per light and per node's groups) and the table's upload copy; a render's
     # sums grow with the cells it sees (lights.learner.GroupSums).
     host_peak_bytes=lambda t, n: 40 * n + LEARNED_NODES * LEARNED_GROUPS
-    + LEARNED_CELLS * LEARNED_NODES)
+    + (LEARNED_ROWS + 1) * LEARNED_NODES + 4 * LEARNED_CELLS)
 
 
 LIGHT_STRUCTURES = {s.name: s for s in (ALIAS, TREE, EMITTERS, LEARNED)}

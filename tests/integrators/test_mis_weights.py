@@ -13,7 +13,6 @@ import numpy as np
 import pyopencl as cl
 import pytest
 
-from manylights.constants import LEARNED_CELLS, LEARNED_FACTOR_ONE, LEARNED_NODES
 from manylights.lights import registry as estimators
 from manylights.lights.structures import build_structures
 from manylights.renderer.layout import scene_initialiser
@@ -97,11 +96,6 @@ def mis_weights(ctx, sc, estimator, points, us):
     values = {name: cl.Buffer(ctx, ro, hostbuf=np.ascontiguousarray(a))
               for name, a in structures.items()}
     values.update({name: v for name, v in scene_scalars(sc).items() if name in view.names})
-    if "learned_table" in structures:
-        # The structure's table is a placeholder (each render has its own): an untrained one
-        # of every cell, which the kernel may index.
-        values["learned_table"] = cl.Buffer(ctx, ro, hostbuf=np.full(
-            (LEARNED_CELLS, LEARNED_NODES), LEARNED_FACTOR_ONE, np.uint8))
     values["lights"] = cl.Buffer(ctx, ro, hostbuf=light_records(sc.lights))
     values["num_lights"] = n
     values["cdf"] = cl.Buffer(ctx, mf.READ_WRITE,

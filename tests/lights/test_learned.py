@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from manylights.constants import (LEARNED_CELLS, LEARNED_FACTOR_MIN, LEARNED_FACTOR_ONE,
-                                  LEARNED_NODES, LEARNED_UNTIL)
+                                  LEARNED_LEVELS, LEARNED_NODES, LEARNED_UNTIL)
 from manylights.lights import learned
 from manylights.lights.tree import build_light_tree
 from manylights.renderer.loop import render
@@ -32,7 +32,7 @@ def random_lights(n, seed=0):
 @pytest.mark.parametrize("n", [1, 2, 3, 7, 100, 1000, 5000])
 def test_cut_partitions_the_lights(n):
     tree = build_light_tree(random_lights(n, seed=n))
-    lay = learned.build_layout(tree, [-5, -5, -5], [5, 5, 5], cells=64)
+    lay = learned.build_layout(tree, [-5, -5, -5], [5, 5, 5])
     is_leaf, child = tree.is_leaf, tree.child
     depths = learned.node_depths(tree)
     assert 1 <= lay.num_groups <= learned.MAX_GROUPS
@@ -60,42 +60,76 @@ def test_cut_partitions_the_lights(n):
             assert np.array_equal(lay.node_groups[x], lay.node_groups[c] | lay.node_groups[c + 1])
 
 
-def test_tables_from_sums():
-    """The factors from the sums of the records' estimates and pmf ratios: a_x = (C_x + prior
-    m) / (P_x + prior), relative to the cell's largest, at least the floor."""
-    tree = build_light_tree(random_lights(300, seed=3))
-    lay = learned.build_layout(tree, [-5, -5, -5], [5, 5, 5], cells=8)
+def reference_tables(values, ratios, lay):
+    """make_tables written out over dense (cells, groups) sums: each level's cells the
+    finest's >> 3 per level, every node's sums a product with node_groups, the prior the
+    cell's mean at the coarsest level and the parent's estimate below it."""
     g = lay.num_groups
-    values = np.zeros((8, learned.MAX_GROUPS))
+    below = lay.node_groups.astype(np.float64)
+    cells = np.arange(values.shape[0])
+    est = None
+    for level in range(LEARNED_LEVELS - 1, -1, -1):
+        v = np.zeros((values.shape[0] >> 3 * level, g))
+        r = np.zeros_like(v)
+        np.add.at(v, cells >> 3 * level, values[:, :g])
+        np.add.at(r, cells >> 3 * level, ratios[:, :g])
+        c, p = v @ below.T, r @ below.T                   # (cells at this level, nodes)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            prior = (np.where(p[:, :1] > 0, c[:, :1] / p[:, :1], 0) if est is None
+                     else est[np.arange(v.shape[0]) >> 3])
+        est = (c + learned.PRIOR_SAMPLES * prior) / (p + learned.PRIOR_SAMPLES)
+    return est
+
+
+def test_tables_from_sums():
+    """The factors from the sums of the records' estimates and pmf ratios: a_x = (C_x +
+    prior m) / (P_x + prior), m the parent cell's a_x (the cell's mean at the coarsest
+    level), relative to the cell's largest, at least the floor."""
+    tree = build_light_tree(random_lights(300, seed=3))
+    lay = learned.build_layout(tree, [-5, -5, -5], [5, 5, 5])
+    g = lay.num_groups
+    cells = 8 ** LEARNED_LEVELS
+    values = np.zeros((cells, learned.MAX_GROUPS))
     ratios = np.zeros_like(values)
     ratios[1, :g] = 100                       # cell 1: every group tried, nothing arrived
     values[2, :g], ratios[2, :g] = 50.0, 100  # cell 2: every group alike
     values[3, 0], ratios[3, 0] = 90.0, 9.0    # cell 3: group 0 brings 10 a sample,
     values[3, 1:g], ratios[3, 1:g] = 1.0, 10.0  # the others 0.1
+    ratios[cells - 1, :g] = 5                 # a cell far from them: nothing arrived
     keys = np.flatnonzero((values != 0) | (ratios != 0))
-    cells, rows = learned.make_tables(keys, values.ravel()[keys], ratios.ravel()[keys], lay)
-    # Rows only for the cells that got light; the dense table has the tree's own elsewhere.
-    assert list(cells) == [2, 3] and rows.dtype == np.uint8
-    t = learned.dense_table(cells, rows)
+    got_cells, rows = learned.make_tables(keys, values.ravel()[keys], ratios.ravel()[keys], lay)
+    # Rows for the cells with samples whose parents got light; the last cell's got none.
+    assert list(got_cells) == [1, 2, 3] and rows.dtype == np.uint8
+    t = learned.dense_table(got_cells, rows)
     assert t.shape == (LEARNED_CELLS, LEARNED_NODES) and t.dtype == np.uint8
-    # Past the layout's nodes, in an untried cell and in one that got no light: a factor 1.
+    # Past the layout's nodes, in an untried cell and in one whose parents got no light: a
+    # factor 1.
     assert np.all(t[:, lay.num_nodes:] == LEARNED_FACTOR_ONE)
-    assert np.all(t[0] == LEARNED_FACTOR_ONE) and np.all(t[1] == LEARNED_FACTOR_ONE)
-    assert np.all(t[2, :lay.num_nodes] == LEARNED_FACTOR_ONE)
-    # Cell 3, against a direct computation over each node's groups.
-    below = lay.node_groups.astype(np.float64)
-    c, p = below @ values[3, :g], below @ ratios[3, :g]
-    m = c[0] / p[0]
-    a = (c + learned.PRIOR_SAMPLES * m) / (p + learned.PRIOR_SAMPLES)
-    want = np.clip(np.rint(a / a.max() * LEARNED_FACTOR_ONE), LEARNED_FACTOR_MIN,
-                   LEARNED_FACTOR_ONE)
-    np.testing.assert_array_equal(t[3, :lay.num_nodes], want)
+    assert np.all(t[0] == LEARNED_FACTOR_ONE) and np.all(t[cells - 1] == LEARNED_FACTOR_ONE)
+    a = reference_tables(values, ratios, lay)
+    for cell in (1, 2, 3):
+        want = np.clip(np.rint(a[cell] / a[cell].max() * LEARNED_FACTOR_ONE),
+                       LEARNED_FACTOR_MIN, LEARNED_FACTOR_ONE)
+        np.testing.assert_array_equal(t[cell, :lay.num_nodes], want)
     # Group 0's node, which brings 100 times the others' light a sample, has the largest
-    # factor; a node without group 0 below it a much smaller one.
+    # factor in cell 3; a node without group 0 below it a much smaller one. Cell 1, which
+    # got nothing, has its parent's ranking: group 0 first as well.
     x = lay.group_node[0]
-    assert t[3, x] == LEARNED_FACTOR_ONE
     others = np.flatnonzero(~lay.node_groups[:, 0])
-    assert others.size and np.all(t[3, others] < LEARNED_FACTOR_ONE // 2)
+    for cell in (1, 3):
+        assert t[cell, x] == LEARNED_FACTOR_ONE
+        assert others.size and np.all(t[cell, others] < LEARNED_FACTOR_ONE // 2)
+
+
+def test_table_buffers_give_each_cell_its_row():
+    cells = np.array([5, 9])
+    rows = np.array([[1] * LEARNED_NODES, [2] * LEARNED_NODES], np.uint8)
+    row_of, table = learned.table_buffers(cells, rows)
+    assert row_of.shape == (LEARNED_CELLS,) and row_of[5] == 1 and row_of[9] == 2
+    assert np.count_nonzero(row_of) == 2
+    assert np.all(table[0] == LEARNED_FACTOR_ONE) and np.array_equal(table[1:], rows)
+    some = np.array([0, 5, 9, LEARNED_CELLS - 1])
+    np.testing.assert_array_equal(table[row_of[some]], learned.dense_table(cells, rows)[some])
 
 
 def test_schedule_cuts_passes_at_powers_of_two_until_learning_stops():
@@ -128,10 +162,11 @@ def test_untrained_is_the_tree_and_a_learned_table_changes_the_pmf(ctx_factory):
                           np.full((16, 3), 0.5)], axis=1)
     tree = SamplerHarness(ctx, scene, "tree").pmfs(pts)
     h = SamplerHarness(ctx, scene, "learned")
-    h.set_learned_table(np.full((LEARNED_CELLS, LEARNED_NODES), LEARNED_FACTOR_ONE, np.uint8))
+    h.set_learned_table(np.full((1, LEARNED_NODES), LEARNED_FACTOR_ONE, np.uint8))
     assert np.array_equal(h.pmfs(pts), tree)          # bit for bit: factors of exactly 1
     h.set_learned_table(rng.integers(LEARNED_FACTOR_MIN, LEARNED_FACTOR_ONE + 1,
-                                     (LEARNED_CELLS, LEARNED_NODES), dtype=np.uint8))
+                                     (64, LEARNED_NODES), dtype=np.uint8),
+                        rng.integers(0, 64, LEARNED_CELLS, dtype=np.int32))
     steered = h.pmfs(pts)
     assert np.all((steered > 0) == (tree > 0))        # the same support
     np.testing.assert_allclose(steered.sum(axis=1), 1.0, atol=1e-5)
