@@ -244,31 +244,33 @@ def make_tables(keys: np.ndarray, value_sums: np.ndarray, ratio_sums: np.ndarray
 def _level_estimates(keys, value_sums, ratio_sums, layout, above):
     """One level's cells (those with samples), their a_x ((nodes, cells) float64) and their
     P at the root: with PRIOR pseudo-samples at the cell's mean (above None: the coarsest
-    level) or at the parent's a_x (above: the parent level's (cells, a))."""
+    level) or at the parent's a_x (above: the parent level's (cells, a)). `keys` sorted, so
+    a chunk of cells is a slice of them."""
     g = layout.num_groups
     cell_of, group_of = keys // MAX_GROUPS, keys % MAX_GROUPS
     cells = np.unique(cell_of)
-    row = np.searchsorted(cells, cell_of)
+    col = np.searchsorted(cells, cell_of)
     if above is not None:
-        parent_row = np.searchsorted(above[0], cells >> 3)
+        parent_col = np.searchsorted(above[0], cells >> 3)
     out = np.empty((layout.num_nodes, cells.size))
     p_root = np.empty(cells.size)
-    # Cells in chunks, so that the dense (chunk, groups) and (nodes, chunk) sums stay small.
-    chunk = 1024
+    # Cells in chunks, so that the dense (groups, 2, chunk) and (nodes, 2, chunk) sums stay
+    # small.
+    chunk = 64
     for c0 in range(0, cells.size, chunk):
         c1 = min(cells.size, c0 + chunk)
-        sel = (row >= c0) & (row < c1)
-        v = np.zeros((c1 - c0, g))
-        r = np.zeros((c1 - c0, g))
-        v[row[sel] - c0, group_of[sel]] = value_sums[sel]
-        r[row[sel] - c0, group_of[sel]] = ratio_sums[sel]
-        c, p = node_sums(v, layout), node_sums(r, layout)
+        k0, k1 = np.searchsorted(col, [c0, c1])
+        both = np.zeros((g, 2, c1 - c0))
+        both[group_of[k0:k1], 0, col[k0:k1] - c0] = value_sums[k0:k1]
+        both[group_of[k0:k1], 1, col[k0:k1] - c0] = ratio_sums[k0:k1]
+        sums = node_sums(both, layout)
+        c, p = sums[:, 0], sums[:, 1]
         if above is None:
             with np.errstate(invalid="ignore", divide="ignore"):
                 prior = np.where(p[0] > 0, c[0] / p[0], 0.0)[None, :]
         else:
-            prior = above[1][:, parent_row[c0:c1]]
-        out[:, c0:c1] = (c + PRIOR_SAMPLES * prior) / (p + PRIOR_SAMPLES)
+            prior = above[1][:, parent_col[c0:c1]]
+        np.divide(c + PRIOR_SAMPLES * prior, p + PRIOR_SAMPLES, out=out[:, c0:c1])
         p_root[c0:c1] = p[0]
     return cells, out, p_root
 
@@ -295,12 +297,13 @@ def table_buffers(cells: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.n
 
 
 def node_sums(group_sums: np.ndarray, layout: LearnedLayout) -> np.ndarray:
-    """(nodes, cells) sums over each node's groups of (cells, G) per-group sums, bottom-up,
-    a parent the sum of its two children: elementwise float64 additions in a fixed order
-    (a matrix product's order depends on the BLAS), so the same tables on every machine."""
-    out = np.empty((layout.num_nodes, group_sums.shape[0]))
+    """(nodes, ...) sums over each node's groups of per-group sums ((G, ...): any trailing
+    shape), bottom-up, a parent the sum of its two children: elementwise float64 additions
+    in a fixed order (a matrix product's order depends on the BLAS), so the same tables on
+    every machine."""
+    out = np.empty((layout.num_nodes,) + group_sums.shape[1:])
     groups = np.flatnonzero(layout.node_group >= 0)
-    out[groups] = group_sums[:, layout.node_group[groups]].T
+    out[groups] = group_sums[layout.node_group[groups]]
     # The interior nodes a depth at a time, deepest first: every child is done before its
     # parent, and each parent is one addition of its two children.
     for interior in layout.interior_by_depth[::-1]:
