@@ -34,7 +34,7 @@ DEFAULT_SETTINGS = ";".join([
     "one level, 1/16:levels=1,grid=16",
     "one level, 1/8:levels=1,grid=8",
     "two levels, 1/16 to 1/32:levels=2,grid=32",
-    "defaults: three levels, 1/8 to 1/32, 256 groups:",
+    "defaults (three levels, 1/8 to 1/32, 256 groups):",
     "128 groups:groups=128",
     "512 groups:groups=512",
     "four levels, 1/8 to 1/64:levels=4,grid=64",

@@ -204,7 +204,8 @@ def make_tables(keys: np.ndarray, value_sums: np.ndarray, ratio_sums: np.ndarray
     pseudo-samples keep a node of few samples near its parent cell's estimate. Stored for the
     finest cells relative to the cell's largest, round(255 a_x / max a), at least FACTOR_MIN;
     a cell whose estimates are all 0 keeps FACTOR_ONE (the tree's own weights). At most
-    MAX_ROWS cells get rows: those the tree would have sampled most (largest P_root)."""
+    MAX_ROWS cells get rows: those the tree would have sampled most (largest P at the root;
+    the others keep FACTOR_ONE)."""
     g = layout.num_groups
     keys = np.asarray(keys, np.int64)
     keep = (keys % MAX_GROUPS) < g
@@ -221,42 +222,42 @@ def make_tables(keys: np.ndarray, value_sums: np.ndarray, ratio_sums: np.ndarray
         inv = inv.ravel()
         levels.append((u, np.bincount(inv, weights=v, minlength=u.size),
                        np.bincount(inv, weights=r, minlength=u.size)))
-    above = None                  # (cells, a (nodes, cells)) of the level above
-    for level in range(LEVELS - 1, -1, -1):
-        k, v, r = levels[level]
-        cells, a, p_root = _level_estimates(k, v, r, layout, above)
-        above = (cells, a)
-    top = a.max(axis=0)
-    lit = top > 0
-    cells, a, top, p_root = cells[lit], a[:, lit], top[lit], p_root[lit]
+    # At most MAX_ROWS finest cells get rows: those the tree would have sampled most.
+    k = levels[0][0]
+    cell_of = k // MAX_GROUPS
+    cells, first = np.unique(cell_of, return_index=True)
     if cells.size > MAX_ROWS:
-        pick = np.sort(np.argsort(-p_root, kind="stable")[:MAX_ROWS])
-        cells, a, top = cells[pick], a[:, pick], top[pick]
-    a = a / top
-    a *= FACTOR_ONE
-    np.rint(a, out=a)
-    np.clip(a, FACTOR_MIN, FACTOR_ONE, out=a)
-    rows = np.full((cells.size, MAX_NODES), FACTOR_ONE, np.uint8)
-    rows[:, :layout.num_nodes] = a.T.astype(np.uint8)
-    return cells.astype(np.int64), rows
+        p_root = np.add.reduceat(levels[0][2], first)
+        pick = np.zeros(cells.size, bool)
+        pick[np.argsort(-p_root, kind="stable")[:MAX_ROWS]] = True
+        keep = pick[np.searchsorted(cells, cell_of)]
+        levels[0] = tuple(a[keep] for a in levels[0])
+    above = None                  # (cells, a (nodes, cells)) of the level above
+    for level in range(LEVELS - 1, 0, -1):
+        above = _level_estimates(*levels[level], layout, above)
+    return _level_estimates(*levels[0], layout, above, rows=True)
 
 
-def _level_estimates(keys, value_sums, ratio_sums, layout, above):
-    """One level's cells (those with samples), their a_x ((nodes, cells) float64) and their
-    P at the root: with PRIOR pseudo-samples at the cell's mean (above None: the coarsest
-    level) or at the parent's a_x (above: the parent level's (cells, a)). `keys` sorted, so
-    a chunk of cells is a slice of them."""
+def _level_estimates(keys, value_sums, ratio_sums, layout, above, rows=False):
+    """One level's cells (those with samples) and their a_x ((nodes, cells) float64): with
+    PRIOR pseudo-samples at the cell's mean (above None: the coarsest level) or at the
+    parent's a_x (above: the parent level's (cells, a)). `rows`: the finest level, whose
+    cells' a_x become make_tables' rows (the cells with some a_x > 0, and their rows). `keys`
+    sorted, so a chunk of cells is a slice of them."""
     g = layout.num_groups
     cell_of, group_of = keys // MAX_GROUPS, keys % MAX_GROUPS
     cells = np.unique(cell_of)
     col = np.searchsorted(cells, cell_of)
     if above is not None:
         parent_col = np.searchsorted(above[0], cells >> 3)
-    out = np.empty((layout.num_nodes, cells.size))
-    p_root = np.empty(cells.size)
-    # Cells in chunks, so that the dense (groups, 2, chunk) and (nodes, 2, chunk) sums stay
-    # small.
-    chunk = 64
+    if rows:
+        out = np.full((cells.size, MAX_NODES), FACTOR_ONE, np.uint8)
+        lit = np.zeros(cells.size, bool)
+    else:
+        out = np.empty((layout.num_nodes, cells.size))
+    # Cells in chunks, so that the dense (groups, 2, chunk) and (nodes, 2, chunk) arrays stay
+    # in cache (fresh pages of large temporaries cost more than the arithmetic): about 256 KB.
+    chunk = max(16, (1 << 15) // layout.num_nodes)
     for c0 in range(0, cells.size, chunk):
         c1 = min(cells.size, c0 + chunk)
         k0, k1 = np.searchsorted(col, [c0, c1])
@@ -270,9 +271,22 @@ def _level_estimates(keys, value_sums, ratio_sums, layout, above):
                 prior = np.where(p[0] > 0, c[0] / p[0], 0.0)[None, :]
         else:
             prior = above[1][:, parent_col[c0:c1]]
-        np.divide(c + PRIOR_SAMPLES * prior, p + PRIOR_SAMPLES, out=out[:, c0:c1])
-        p_root[c0:c1] = p[0]
-    return cells, out, p_root
+        a = (c + PRIOR_SAMPLES * prior) / (p + PRIOR_SAMPLES)
+        if not rows:
+            out[:, c0:c1] = a
+            continue
+        top = a.max(axis=0)
+        on = top > 0
+        a = a[:, on] / top[on]
+        a *= FACTOR_ONE
+        np.rint(a, out=a)
+        np.clip(a, FACTOR_MIN, FACTOR_ONE, out=a)
+        idx = np.flatnonzero(on) + c0
+        out[idx, :layout.num_nodes] = a.T.astype(np.uint8)
+        lit[idx] = True
+    if rows:
+        return cells[lit].astype(np.int64), out[lit]
+    return cells, out
 
 
 def dense_table(cells: np.ndarray, rows: np.ndarray) -> np.ndarray:
