@@ -189,7 +189,7 @@ def make_tables(keys: np.ndarray, value_sums: np.ndarray, ratio_sums: np.ndarray
     """The factors of the cells that have records, from their per-(cell, group) sums (sorted
     `keys` cell * MAX_GROUPS + group, beside each the sum of the records' estimates and that
     of their ratios of the tree's pmf to the pmf they were chosen with): (cells,) int64 and
-    (cells, MAX_NODES) uint8 rows; every other cell keeps FACTOR_ONE (dense_table). For each
+    (cells, MAX_NODES) uint8 rows; every other cell keeps FACTOR_ONE (cell_factors). For each
     node x down to the cut, over the groups below it, at the coarsest level:
 
         a_x = (sum of estimates + PRIOR m) / (sum of ratios + PRIOR),
@@ -289,13 +289,11 @@ def _level_estimates(keys, value_sums, ratio_sums, layout, above, rows=False):
     return cells, out
 
 
-def dense_table(cells: np.ndarray, rows: np.ndarray) -> np.ndarray:
-    """(CELLS, MAX_NODES) uint8: the table as every cell's row, the rows of make_tables at
-    their cells and FACTOR_ONE (the tree's own weights) everywhere else (for tests: the
-    device has table_buffers')."""
-    out = np.full((CELLS, MAX_NODES), FACTOR_ONE, np.uint8)
-    out[np.asarray(cells, np.int64)] = rows
-    return out
+def cell_factors(cells: np.ndarray, rows: np.ndarray, cell: int) -> np.ndarray:
+    """(MAX_NODES,) uint8: one cell's factors in the table of make_tables' (cells, rows):
+    its row, or FACTOR_ONE (the tree's own weights) for a cell without one."""
+    i = np.flatnonzero(np.asarray(cells) == cell)
+    return rows[i[0]] if i.size else np.full(MAX_NODES, FACTOR_ONE, np.uint8)
 
 
 def table_buffers(cells: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

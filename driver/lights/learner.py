@@ -123,14 +123,6 @@ class GroupSums:
     def nbytes(self) -> int:
         return sum(a.nbytes for a in self.arrays())
 
-    def dense(self, name: str) -> np.ndarray:
-        """(CELLS, MAX_GROUPS): one of the sums where every (cell, group) has its place (for
-        tests and small checks: 8 bytes x cells x groups)."""
-        a = getattr(self, name)
-        out = np.zeros(CELLS * MAX_GROUPS, a.dtype)
-        out[self.keys] = a
-        return out.reshape(CELLS, MAX_GROUPS)
-
 
 @dataclass
 class Update:

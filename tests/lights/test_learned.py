@@ -100,25 +100,25 @@ def test_tables_from_sums():
     got_cells, rows = learned.make_tables(keys, values.ravel()[keys], ratios.ravel()[keys], lay)
     # Rows for the cells with samples whose parents got light; the last cell's got none.
     assert list(got_cells) == [1, 2, 3] and rows.dtype == np.uint8
-    t = learned.dense_table(got_cells, rows)
-    assert t.shape == (LEARNED_CELLS, LEARNED_NODES) and t.dtype == np.uint8
+    assert rows.shape == (3, LEARNED_NODES)
+    t = {c: learned.cell_factors(got_cells, rows, c) for c in (0, 1, 2, 3, cells - 1)}
     # Past the layout's nodes, in an untried cell and in one whose parents got no light: a
     # factor 1.
-    assert np.all(t[:, lay.num_nodes:] == LEARNED_FACTOR_ONE)
+    assert np.all(rows[:, lay.num_nodes:] == LEARNED_FACTOR_ONE)
     assert np.all(t[0] == LEARNED_FACTOR_ONE) and np.all(t[cells - 1] == LEARNED_FACTOR_ONE)
     a = reference_tables(values, ratios, lay)
     for cell in (1, 2, 3):
         want = np.clip(np.rint(a[cell] / a[cell].max() * LEARNED_FACTOR_ONE),
                        LEARNED_FACTOR_MIN, LEARNED_FACTOR_ONE)
-        np.testing.assert_array_equal(t[cell, :lay.num_nodes], want)
+        np.testing.assert_array_equal(t[cell][:lay.num_nodes], want)
     # Group 0's node, which brings 100 times the others' light a sample, has the largest
     # factor in cell 3; a node without group 0 below it a much smaller one. Cell 1, which
     # got nothing, has its parent's ranking: group 0 first as well.
     x = lay.group_node[0]
     others = np.flatnonzero(~lay.node_groups[:, 0])
     for cell in (1, 3):
-        assert t[cell, x] == LEARNED_FACTOR_ONE
-        assert others.size and np.all(t[cell, others] < LEARNED_FACTOR_ONE // 2)
+        assert t[cell][x] == LEARNED_FACTOR_ONE
+        assert others.size and np.all(t[cell][others] < LEARNED_FACTOR_ONE // 2)
 
 
 def test_table_buffers_give_each_cell_its_row():
@@ -128,8 +128,8 @@ def test_table_buffers_give_each_cell_its_row():
     assert row_of.shape == (LEARNED_CELLS,) and row_of[5] == 1 and row_of[9] == 2
     assert np.count_nonzero(row_of) == 2
     assert np.all(table[0] == LEARNED_FACTOR_ONE) and np.array_equal(table[1:], rows)
-    some = np.array([0, 5, 9, LEARNED_CELLS - 1])
-    np.testing.assert_array_equal(table[row_of[some]], learned.dense_table(cells, rows)[some])
+    for c in (0, 5, 9, LEARNED_CELLS - 1):
+        np.testing.assert_array_equal(table[row_of[c]], learned.cell_factors(cells, rows, c))
 
 
 def test_schedule_cuts_passes_at_powers_of_two_until_learning_stops():

@@ -6,7 +6,7 @@ kernel's own shadow-ray counters."""
 import numpy as np
 import pytest
 
-from manylights.constants import LEARNED_CELLS, LEARNED_GROUPS, LEARNED_UNTIL
+from manylights.constants import LEARNED_GROUPS, LEARNED_UNTIL
 from manylights.lights import learner
 from manylights.renderer.loop import render
 from manylights.renderer.options import RenderOptions
@@ -46,9 +46,7 @@ def test_group_sums_of_records_and_their_sum():
     c = a + b
     assert list(c.keys) == [k03, k53, 9 * LEARNED_GROUPS]
     assert list(c.trials) == [2, 3, 1] and list(c.values) == [8, 7, 0.5]
-    dense = c.dense("hits")
-    assert dense.shape == (LEARNED_CELLS, LEARNED_GROUPS) and dense.sum() == 4
-    assert dense[5, 1] == 2 and dense[9, 0] == 1
+    assert list(c.hits) == [1, 2, 1] and list(c.ratios) == [80, 70, 1]
 
 
 def test_a_restored_state_is_the_same_state(ctx_factory, rooms):
