@@ -3,9 +3,10 @@ during the render from the shadow rays' outcomes (cl/lights/learned.cl samples w
 
 What is learned. Shading points are binned into cells of a hashed grid over position and the
 normal's dominant signed axis (the two faces of a wall fall in different cells), at
-LEARNED_LEVELS resolutions, each cell's parent twice as coarse: a cell's estimates lean on its
-parent's where it has few samples of its own (make_tables). The lights are split into groups
-by a cut of the light tree (every node at depth `cut_depth`, and the leaves above it). Every next-event sample of the learning window leaves a record
+LEARNED_LEVELS resolutions, each cell's parent twice as coarse: a cell's estimates lean on
+its parent's where it has few samples of its own (make_tables). The lights are split into
+groups by a cut of the light tree (every node at depth `cut_depth`, and the leaves above
+it). Every next-event sample of the learning window leaves a record
 (manylights.lights.learner, which also holds a render's state): its (cell, group), whether
 its light arrived, its estimate (luminance) and the ratio of the tree's own pmf of its light
 to the pmf it was chosen with. From their sums the host estimates, for every node x of the
@@ -15,9 +16,9 @@ relative to the cell's largest: the factor k / 255 on that node's importance, k 
 LEARNED_FACTOR_MIN (only the finest cells have tables: the coarser ones are priors).
 Weighing the tree by a_x sends its choices where the light comes from: it corrects both the
 importance bounds (which overrate a cluster of lights near the point) and visibility (a node
-whose samples were blocked brings nothing). The ratio makes the
-estimate right whatever tables chose the samples: the sum of ratios below x estimates how
-often the tree alone would have chosen below x.
+whose samples were blocked brings nothing). The ratio makes the estimate right whatever
+tables chose the samples: the sum of ratios below x estimates how often the tree alone would
+have chosen below x.
 
 How it samples. Exactly as `tree`, with each node's importance down to the cut multiplied by
 its cell's factor: the descent spends fewer choices on the walls' other side and on lights
@@ -208,10 +209,10 @@ def make_tables(keys: np.ndarray, value_sums: np.ndarray, ratio_sums: np.ndarray
     the others keep FACTOR_ONE)."""
     g = layout.num_groups
     keys = np.asarray(keys, np.int64)
-    keep = (keys % MAX_GROUPS) < g
-    keys = keys[keep]
-    value_sums = np.asarray(value_sums, np.float64)[keep]
-    ratio_sums = np.asarray(ratio_sums, np.float64)[keep]
+    in_layout = (keys % MAX_GROUPS) < g
+    keys = keys[in_layout]
+    value_sums = np.asarray(value_sums, np.float64)[in_layout]
+    ratio_sums = np.asarray(ratio_sums, np.float64)[in_layout]
     # The sums at each level, finest first: a parent's are its children's, added in the
     # order of their keys (np.bincount adds in input order).
     levels = [(keys, value_sums, ratio_sums)]
@@ -230,8 +231,8 @@ def make_tables(keys: np.ndarray, value_sums: np.ndarray, ratio_sums: np.ndarray
         p_root = np.add.reduceat(levels[0][2], first)
         pick = np.zeros(cells.size, bool)
         pick[np.argsort(-p_root, kind="stable")[:MAX_ROWS]] = True
-        keep = pick[np.searchsorted(cells, cell_of)]
-        levels[0] = tuple(a[keep] for a in levels[0])
+        kept = pick[np.searchsorted(cells, cell_of)]
+        levels[0] = tuple(a[kept] for a in levels[0])
     above = None                  # (cells, a (nodes, cells)) of the level above
     for level in range(LEVELS - 1, 0, -1):
         above = _level_estimates(*levels[level], layout, above)
