@@ -121,6 +121,28 @@ def test_tables_from_sums():
         assert others.size and np.all(t[cell][others] < LEARNED_FACTOR_ONE // 2)
 
 
+def test_rows_past_the_cap_go_to_the_cells_sampled_most(monkeypatch):
+    """With more cells than LEARNED_ROWS, the cells the tree would have sampled most (largest
+    sum of ratios) keep their rows, the same rows as without the cap; the others have none
+    (the tree's own weights)."""
+    tree = build_light_tree(random_lights(300, seed=3))
+    lay = learned.build_layout(tree, [-5, -5, -5], [5, 5, 5])
+    g = lay.num_groups
+    values = np.zeros((8 ** LEARNED_LEVELS, learned.MAX_GROUPS))
+    ratios = np.zeros_like(values)
+    for cell, n in ((1, 30.0), (2, 10.0), (9, 20.0)):
+        values[cell, :g] = np.linspace(1, 2, g) * cell
+        ratios[cell, :g] = n
+    keys = np.flatnonzero(ratios != 0)
+    args = (keys, values.ravel()[keys], ratios.ravel()[keys], lay)
+    all_cells, all_rows = learned.make_tables(*args)
+    assert list(all_cells) == [1, 2, 9]
+    monkeypatch.setattr(learned, "MAX_ROWS", 2)
+    cells, rows = learned.make_tables(*args)
+    assert list(cells) == [1, 9]
+    np.testing.assert_array_equal(rows, all_rows[[0, 2]])
+
+
 def test_table_buffers_give_each_cell_its_row():
     cells = np.array([5, 9])
     rows = np.array([[1] * LEARNED_NODES, [2] * LEARNED_NODES], np.uint8)
