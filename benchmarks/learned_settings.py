@@ -76,9 +76,7 @@ def apply(values: dict) -> None:
     if "prior" in values:
         L.PRIOR_SAMPLES = values["prior"]
     if "grid" in values:
-        d = list(L.build_layout.__defaults__)
-        d[-1] = values["grid"]                 # resolution, the last keyword
-        L.build_layout.__defaults__ = tuple(d)
+        L.GRID_RESOLUTION = values["grid"]
 
 
 def child(scene_name: str, estimator: str, values: dict, spp: int, seeds: int, ref_path: str,

@@ -111,9 +111,12 @@ def choose_cut_depth(depths: np.ndarray, is_leaf: np.ndarray, max_groups: int,
 
 def build_layout(tree, bounds_min, bounds_max, max_groups: int = MAX_GROUPS,
                  max_nodes: int = MAX_NODES, cells: int = CELLS,
-                 resolution: int = GRID_RESOLUTION) -> LearnedLayout:
+                 resolution: int | None = None) -> LearnedLayout:
     """The learned estimator's groups from a LightTree (lights.tree) and its grid over the
-    box [bounds_min, bounds_max] of the scene."""
+    box [bounds_min, bounds_max] of the scene, `resolution` cells along its longest side at
+    the finest level (default GRID_RESOLUTION)."""
+    if resolution is None:
+        resolution = GRID_RESOLUTION
     if cells & (cells - 1) or cells < 8 ** (LEVELS - 1):
         raise ValueError(f"cells must be a power of two, at least 8^{LEVELS - 1} (got {cells})")
     depths = node_depths(tree)
@@ -224,19 +227,25 @@ def make_tables(keys: np.ndarray, value_sums: np.ndarray, ratio_sums: np.ndarray
         levels.append((u, np.bincount(inv, weights=v, minlength=u.size),
                        np.bincount(inv, weights=r, minlength=u.size)))
     # At most MAX_ROWS finest cells get rows: those the tree would have sampled most.
-    k = levels[0][0]
-    cell_of = k // MAX_GROUPS
-    cells, first = np.unique(cell_of, return_index=True)
+    cells, first, col = _cell_runs(levels[0][0] // MAX_GROUPS)
     if cells.size > MAX_ROWS:
         p_root = np.add.reduceat(levels[0][2], first)
         pick = np.zeros(cells.size, bool)
         pick[np.argsort(-p_root, kind="stable")[:MAX_ROWS]] = True
-        kept = pick[np.searchsorted(cells, cell_of)]
-        levels[0] = tuple(a[kept] for a in levels[0])
+        levels[0] = tuple(a[pick[col]] for a in levels[0])
     above = None                  # (cells, a (nodes, cells)) of the level above
     for level in range(LEVELS - 1, 0, -1):
         above = _level_estimates(*levels[level], layout, above)
     return _level_estimates(*levels[0], layout, above, rows=True)
+
+
+def _cell_runs(cell_of: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The cells of sorted keys' cell numbers, each cell's first key and each key's cell's
+    index (the keys are sorted, so a cell's keys are one run: no sort needed)."""
+    starts = np.ones(cell_of.size, bool)
+    starts[1:] = cell_of[1:] != cell_of[:-1]
+    first = np.flatnonzero(starts)
+    return cell_of[first], first, np.cumsum(starts) - 1
 
 
 def _level_estimates(keys, value_sums, ratio_sums, layout, above, rows=False):
@@ -247,8 +256,7 @@ def _level_estimates(keys, value_sums, ratio_sums, layout, above, rows=False):
     sorted, so a chunk of cells is a slice of them."""
     g = layout.num_groups
     cell_of, group_of = keys // MAX_GROUPS, keys % MAX_GROUPS
-    cells = np.unique(cell_of)
-    col = np.searchsorted(cells, cell_of)
+    cells, _, col = _cell_runs(cell_of)
     if above is not None:
         parent_col = np.searchsorted(above[0], cells >> 3)
     if rows:
