@@ -54,6 +54,10 @@ GRID_RESOLUTION = 32
 # the coarsest level, the cell's mean) had been counted below it before any was, so that a
 # few unlucky (or lucky) samples do not decide it.
 PRIOR_SAMPLES = 16.0
+# sums_by_key's dense slots are used up to DENSE_SLOTS_MIN of them, or DENSE_SLOTS_PER_KEY
+# per key where there are more keys: past that a sort is cheaper than the slots' memory.
+DENSE_SLOTS_MIN = 1 << 16
+DENSE_SLOTS_PER_KEY = 4
 
 
 @dataclass
@@ -222,10 +226,8 @@ def make_tables(keys: np.ndarray, value_sums: np.ndarray, ratio_sums: np.ndarray
     for _ in range(LEVELS - 1):
         k, v, r = levels[-1]
         parent = (k // MAX_GROUPS >> 3) * MAX_GROUPS + k % MAX_GROUPS
-        u, inv = np.unique(parent, return_inverse=True)
-        inv = inv.ravel()
-        levels.append((u, np.bincount(inv, weights=v, minlength=u.size),
-                       np.bincount(inv, weights=r, minlength=u.size)))
+        u, _, (pv, pr) = sums_by_key(parent, v, r)
+        levels.append((u, pv, pr))
     # At most MAX_ROWS finest cells get rows: those the tree would have sampled most.
     cells, first, col = _cell_runs(levels[0][0] // MAX_GROUPS)
     if cells.size > MAX_ROWS:
@@ -237,6 +239,35 @@ def make_tables(keys: np.ndarray, value_sums: np.ndarray, ratio_sums: np.ndarray
     for level in range(LEVELS - 1, 0, -1):
         above = _level_estimates(*levels[level], layout, above)
     return _level_estimates(*levels[0], layout, above, rows=True)
+
+
+def sums_by_key(keys: np.ndarray, *weights: np.ndarray):
+    """The distinct keys (cell * MAX_GROUPS + group, cell < CELLS) in increasing order, how
+    often each occurs, and for each of `weights` its sum per key, added in the input's order
+    (np.bincount's), so the sums depend on that order only. Where the cells that occur times
+    the groups that do are few (most windows), one slot per (cell, group) of those and no
+    sort; else np.unique's sort. Both make the same additions in the same order."""
+    keys = np.asarray(keys, np.int64)
+    if keys.size == 0:
+        return keys.copy(), np.zeros(0, np.int64), [np.zeros(0) for _ in weights]
+    cell, group = keys // MAX_GROUPS, keys % MAX_GROUPS
+    present = np.zeros(CELLS, bool)
+    present[cell] = True
+    cells = np.flatnonzero(present)
+    span = int(group.max()) + 1
+    slots = cells.size * span
+    if slots <= max(DENSE_SLOTS_PER_KEY * keys.size, DENSE_SLOTS_MIN):
+        index = np.zeros(CELLS, np.int64)
+        index[cells] = np.arange(cells.size)
+        slot = index[cell] * span + group
+        counts = np.bincount(slot, minlength=slots)
+        used = np.flatnonzero(counts)
+        return (cells[used // span] * MAX_GROUPS + used % span, counts[used],
+                [np.bincount(slot, weights=w, minlength=slots)[used] for w in weights])
+    out, inv = np.unique(keys, return_inverse=True)
+    inv = inv.ravel()
+    return (out, np.bincount(inv, minlength=out.size),
+            [np.bincount(inv, weights=w, minlength=out.size) for w in weights])
 
 
 def _cell_runs(cell_of: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -37,7 +37,7 @@ import numpy as np
 from manylights.constants import (LEARNED_CELLS as CELLS,
                                   LEARNED_GROUPS as MAX_GROUPS, LEARNED_NODES as MAX_NODES,
                                   LEARNED_UNTIL)
-from manylights.lights.learned import LearnedLayout, make_tables, table_buffers
+from manylights.lights.learned import LearnedLayout, make_tables, sums_by_key, table_buffers
 
 # A launch's records at most: bounds the learning window's device memory. A record is a
 # uint code and two floats.
@@ -94,20 +94,23 @@ class GroupSums:
         one depends only on the samples, so the tables do not depend on the pass size."""
         order = np.argsort(rows, kind="stable")
         code = np.asarray(codes, np.int64)[order]
-        keys, inv = np.unique(code >> 1, return_inverse=True)
-        inv = inv.ravel()
         v = np.asarray(values, np.float32).reshape(-1, 2)[order].astype(np.float64)
-        n = keys.size
-        return cls(keys, np.bincount(inv, minlength=n).astype(np.int64),
-                   np.bincount(inv, weights=code & 1, minlength=n).astype(np.int64),
-                   np.bincount(inv, weights=v[:, 0], minlength=n),
-                   np.bincount(inv, weights=v[:, 1], minlength=n))
+        keys, trials, (hits, value, ratio) = sums_by_key(code >> 1, code & 1, v[:, 0], v[:, 1])
+        return cls(keys, trials.astype(np.int64), hits.astype(np.int64), value, ratio)
 
     def __add__(self, later: "GroupSums") -> "GroupSums":
         """These sums and a later window's: each key's own sum plus the later one (the
         float64 additions a dense running sum would make, in the same order)."""
-        keys = np.union1d(self.keys, later.keys)
-        mine, theirs = np.searchsorted(keys, self.keys), np.searchsorted(keys, later.keys)
+        # Both key lists are sorted: a stable sort of the two runs is one merge.
+        both = np.concatenate([self.keys, later.keys])
+        order = np.argsort(both, kind="stable")
+        merged = both[order]
+        first = np.ones(merged.size, bool)
+        first[1:] = merged[1:] != merged[:-1]
+        at = np.empty(both.size, np.int64)
+        at[order] = np.cumsum(first) - 1
+        keys = merged[first]
+        mine, theirs = at[:self.keys.size], at[self.keys.size:]
         out = []
         for a, b in zip(self.arrays()[1:], later.arrays()[1:]):
             s = np.zeros(keys.size, a.dtype)

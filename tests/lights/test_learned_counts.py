@@ -47,6 +47,37 @@ def test_group_sums_of_records_and_their_sum():
     assert list(c.keys) == [k03, k53, 9 * LEARNED_GROUPS]
     assert list(c.trials) == [2, 3, 1] and list(c.values) == [8, 7, 0.5]
     assert list(c.hits) == [1, 2, 1] and list(c.ratios) == [80, 70, 1]
+    d = c + a                               # keys of both, and keys of one only
+    assert list(d.keys) == [k03, k53, 9 * LEARNED_GROUPS]
+    assert list(d.trials) == [4, 6, 1] and list(d.values) == [16, 14, 0.5]
+    assert list(d.hits) == [2, 4, 1] and list(d.ratios) == [160, 140, 1]
+
+
+@pytest.mark.parametrize("dense", [True, False])
+def test_sums_by_key_adds_in_input_order_with_either_method(monkeypatch, dense):
+    """The per-key sums of sums_by_key are the float64 additions in input order, key by key
+    (a plain loop here), whether it uses its dense slots or np.unique's sort: the same bits
+    either way, so the tables never depend on which one a window's size picked."""
+    from manylights.constants import LEARNED_CELLS
+    from manylights.lights import learned
+    monkeypatch.setattr(learned, "DENSE_SLOTS_MIN", 1 << 30 if dense else 0)
+    monkeypatch.setattr(learned, "DENSE_SLOTS_PER_KEY", 4 if dense else 0)
+    sorts = []
+    unique = np.unique
+    monkeypatch.setattr(np, "unique", lambda *a, **k: sorts.append(1) or unique(*a, **k))
+    rng = np.random.default_rng(3)
+    cells = rng.choice(LEARNED_CELLS, 40, replace=False)
+    keys = (rng.choice(cells, 5000) * LEARNED_GROUPS
+            + rng.integers(0, LEARNED_GROUPS, 5000))
+    w = rng.lognormal(0, 3, 5000)           # many decades: the order of additions shows
+    out, counts, (sums,) = learned.sums_by_key(keys, w)
+    assert len(sorts) == (0 if dense else 1)
+    expect = {}
+    for k, x in zip(keys.tolist(), w.tolist()):
+        expect[k] = expect.get(k, 0.0) + x
+    assert out.tolist() == sorted(expect)
+    assert counts.tolist() == [int(np.sum(keys == k)) for k in out]
+    assert sums.tolist() == [expect[k] for k in out]      # exact: the same additions
 
 
 def test_a_restored_state_is_the_same_state(ctx_factory, rooms):
