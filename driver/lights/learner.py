@@ -344,11 +344,13 @@ class Recording:
             self.overflow.append((item0 + np.flatnonzero(over), used[over]))
             self.learner.rendered_again += int(np.count_nonzero(over))
             used[over] = 0              # counted when they are rendered again
-        valid = np.arange(self.capacity) < used[:, None]
+        valid = np.flatnonzero((np.arange(self.capacity) < used[:, None]).ravel())
         rows = item0 + np.arange(items)
         if self.item_rows is not None:
             rows = self.item_rows[rows]
-        batch = (np.repeat(rows.astype(np.int64), used), records[valid], values[valid])
+        # A record's two floats gathered as one 8-byte word (numpy gathers pairs slowly).
+        pairs = values.view(np.uint64).ravel()[valid].view(np.float32).reshape(-1, 2)
+        batch = (np.repeat(rows.astype(np.int64), used), records.ravel()[valid], pairs)
         if self.defer:
             self.learner.pending.append(batch)
         else:
