@@ -54,6 +54,12 @@ GRID_RESOLUTION = 32
 # the coarsest level, the cell's mean) had been counted below it before any was, so that a
 # few unlucky (or lucky) samples do not decide it.
 PRIOR_SAMPLES = 16.0
+# A new render's first tables come from a priming pass: one sample of every PRIME_STRIDE-th
+# pixel, chosen by the tree, at the sample index PRIME_SAMPLE (no image sample has it), its
+# samples thrown away. Without it sample 0 is the tree's, which after 8 samples is a third
+# of the error where learning pays most (docs/visibility.md). 0: no priming.
+PRIME_STRIDE = 8
+PRIME_SAMPLE = 2**32 - 1
 # sums_by_key's dense slots are used up to DENSE_SLOTS_MIN of them, or DENSE_SLOTS_PER_KEY
 # per key where there are more keys: past that a sort is cheaper than the slots' memory.
 DENSE_SLOTS_MIN = 1 << 16

@@ -219,6 +219,16 @@ class Learner:
         self.updates.append(Update(at, int(np.unique(self.sums.keys // MAX_GROUPS).size),
                                    time.perf_counter() - t0))
 
+    def prime(self) -> None:
+        """The tables for samples from 0 on, from a priming pass's records, the only ones
+        pending (passes.Renderer._prime)."""
+        t0 = time.perf_counter()
+        self._sum_pending()
+        self._set_table(*make_tables(self.sums.keys, self.sums.values, self.sums.ratios,
+                                     self.layout))
+        self.updates.append(Update(0, int(np.unique(self.sums.keys // MAX_GROUPS).size),
+                                   time.perf_counter() - t0))
+
     def _set_table(self, cells: np.ndarray, rows: np.ndarray) -> None:
         import pyopencl as cl
         self.table_cells, self.table_rows = cells, rows

@@ -188,6 +188,7 @@ class Renderer:
         self._learners: dict = {}
         self._learned_layout = None
         self.last_learner = None
+        self._priming_seconds = 0.0     # kernel seconds of a priming pass not yet reported
         # Work-items per launch: all of a pass's pixels, unless each needs scratch memory.
         n_lights = max(len(scene.lights), 1)
         if self.spec.has("CDF_SCRATCH"):
@@ -296,8 +297,10 @@ class Renderer:
         those before end_i (pass_counts); its slots past them in `samples` are zeros."""
         self._check_pass(seed, sample0, count)
         parts = [self._run_pass(seed, s0, c, pixels, ranges, rec)
-                 for s0, c, rec in self._learning_pieces(sample0, count, pixels, ranges)]
-        return parts[0] if len(parts) == 1 else _joined(parts, samples_axis=0)
+                 for s0, c, rec in self._learning_pieces(seed, sample0, count, pixels, ranges)]
+        res = parts[0] if len(parts) == 1 else _joined(parts, samples_axis=0)
+        res.kernel_seconds += self._take_priming_seconds()
+        return res
 
     def _run_pass(self, seed, sample0, count, pixels, ranges, recording) -> PassResult:
         import pyopencl as cl
@@ -335,8 +338,10 @@ class Renderer:
         accumulator as Accumulator.add would."""
         self._check_pass(seed, sample0, count)
         parts = [self._run_pass_sums(sums, seed, s0, c, pixels, by_item, ranges, rec)
-                 for s0, c, rec in self._learning_pieces(sample0, count, pixels, ranges)]
-        return parts[0] if len(parts) == 1 else _joined(parts, samples_axis=None)
+                 for s0, c, rec in self._learning_pieces(seed, sample0, count, pixels, ranges)]
+        res = parts[0] if len(parts) == 1 else _joined(parts, samples_axis=None)
+        res.kernel_seconds += self._take_priming_seconds()
+        return res
 
     def _run_pass_sums(self, sums, seed, sample0, count, pixels, by_item, ranges, recording
                        ) -> PassResult:
@@ -374,6 +379,7 @@ class Renderer:
             None if ranges is None else np.ascontiguousarray(ranges, np.uint32)[idx], m)
         again = recording.learner.recording(True, count, m, capacity=int(need.max()))
         again.item_rows = idx
+        again.defer = recording.defer
         mf = cl.mem_flags
         counters_buf = cl.Buffer(self.ctx, mf.WRITE_ONLY, 4 * len(COUNTERS) * m)
         outputs = {"out": cl.Buffer(self.ctx, mf.WRITE_ONLY, 12 * count * m),
@@ -410,7 +416,28 @@ class Renderer:
         return b"all" if pixels is None else hashlib.blake2b(
             np.ascontiguousarray(pixels, np.uint32).tobytes(), digest_size=16).digest()
 
-    def _learning_pieces(self, sample0, count, pixels, ranges):
+    def _prime(self, learner, seed, pixels) -> None:
+        """A new learner's first tables, before sample 0 (learned.PRIME_STRIDE): one sample
+        of every PRIME_STRIDE-th pixel of the render's (or region's) list, at sample index
+        PRIME_SAMPLE, which no image sample has (Philox's numbers for it are independent of
+        theirs), chosen by the tree; its records summed (in the window's canonical order, as
+        its own window), the samples thrown away, and its kernel seconds added to the
+        pass's."""
+        from manylights.lights.learned import PRIME_SAMPLE, PRIME_STRIDE
+        if not PRIME_STRIDE or learner.per_sample == 0:
+            return
+        subset = (self.all_pixels if pixels is None
+                  else np.ascontiguousarray(pixels, np.uint32))[::PRIME_STRIDE]
+        res = self._run_pass(seed, PRIME_SAMPLE, 1, subset, None,
+                             learner.recording(True, 1, len(subset)))
+        self._priming_seconds += res.kernel_seconds
+        learner.prime()
+
+    def _take_priming_seconds(self) -> float:
+        t, self._priming_seconds = self._priming_seconds, 0.0
+        return t
+
+    def _learning_pieces(self, seed, sample0, count, pixels, ranges):
         """Yield (first sample, count, recording) of the launches of a pass: one, with no
         recording, for an estimator that does not learn. A learning one's pass is cut where
         its tables change (learned.split_at_boundaries), each piece's tables made just before
@@ -427,6 +454,8 @@ class Renderer:
         learner = self._learners.get(key)
         if learner is None or (sample0 == 0 and ranges is None):
             learner = self._learners[key] = self._new_learner()
+            if ranges is None:
+                self._prime(learner, seed, pixels)
         self.last_learner = learner
         n = self.num_pixels if pixels is None else len(pixels)
         if ranges is not None:

@@ -208,7 +208,7 @@ def test_image_does_not_depend_on_the_pass_size(rooms):
     c = render(rooms, r.options, spp=40, seed=3, renderer=r, pass_size=7, device_sums=False)
     for x in (b, c):
         assert np.array_equal(a.mean, x.mean) and np.array_equal(a.variance, x.variance)
-    assert a.metadata["learned_updates"] == learned.learning_boundaries(40)
+    assert a.metadata["learned_updates"] == [0] + learned.learning_boundaries(40)
     # The first 16 samples of 40 are the image of a 16-spp render: learning is a function of
     # the sample index only.
     d = render(rooms, r.options, spp=16, seed=3, renderer=r, pass_size=5)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from manylights.constants import LEARNED_GROUPS, LEARNED_UNTIL
-from manylights.lights import learner
+from manylights.lights import learned, learner
 from manylights.renderer.loop import render
 from manylights.renderer.options import RenderOptions
 from manylights.renderer.passes import DeviceScene
@@ -140,11 +140,12 @@ def test_launches_split_by_the_record_budget_count_the_same(rooms, monkeypatch):
 
 @pytest.mark.parametrize("kw", [dict(), dict(shadow_rays=3, mis=False),
                                 dict(integrator="path", max_depth=4)])
-def test_hits_are_the_shadow_rays_that_arrived(rooms, kw):
+def test_hits_are_the_shadow_rays_that_arrived(rooms, kw, monkeypatch):
     """Within the learning window every shadow ray comes from a next-event sample whose
     light is in the tree (every light of rooms is), and it arrived exactly when that sample
     has a value: the hits counted from the records are the kernel's own count of free shadow
     rays, and the trials at least the shadow rays."""
+    monkeypatch.setattr(learned, "PRIME_STRIDE", 0)     # its samples are not the image's
     opts = RenderOptions("learned", **kw)
     r = DeviceScene(rooms).renderer(opts)
     res = render(rooms, opts, spp=LEARNED_UNTIL, seed=2, renderer=r)
@@ -169,12 +170,14 @@ def test_nothing_is_recorded_after_the_window(rooms):
     assert r.last_learner._records is None        # the record buffer is freed
 
 
-def test_value_sums_are_the_estimates_and_the_tree_ratios(rooms):
+def test_value_sums_are_the_estimates_and_the_tree_ratios(rooms, monkeypatch):
     """With direct lighting, one shadow ray, no MIS and the emitters hidden, a pixel's
     sample is its next-event estimate: the records' summed estimates are the image's summed
     luminance. At sample 0 the tables are untrained (every factor 1), so each record's ratio
     of the tree's pmf to the pmf it was chosen with is 1 (to float32 rounding of the
-    factor 255 / 255)."""
+    factor 255 / 255). Without the priming pass, whose samples are not the image's
+    (test_priming_records_are_the_trees_samples_at_their_own_index)."""
+    monkeypatch.setattr(learned, "PRIME_STRIDE", 0)
     opts = RenderOptions("learned", mis=False)
     r = DeviceScene(rooms).renderer(opts)
     res = render(rooms, opts, spp=1, seed=6, renderer=r)
@@ -187,3 +190,33 @@ def test_value_sums_are_the_estimates_and_the_tree_ratios(rooms):
     render(rooms, opts, spp=LEARNED_UNTIL, seed=6, renderer=r)
     t8 = r.last_learner.totals()
     assert np.abs(t8.ratios - t8.trials).max() > 0.01 * t8.trials.max()
+
+
+def test_priming_records_are_the_trees_samples_at_their_own_index(rooms, monkeypatch):
+    """A new render's priming pass: one sample of every PRIME_STRIDE-th pixel at sample index
+    PRIME_SAMPLE, chosen by the tree. Its records' estimates are those samples' luminance
+    (direct, one shadow ray, no MIS, emitters hidden: a sample is its next-event estimate),
+    as `tree` renders them, their ratios 1; the tables made from them are in use from
+    sample 0."""
+    opts = RenderOptions("learned", mis=False)
+    r = DeviceScene(rooms).renderer(opts)
+    primed = []
+    prime = learner.Learner.prime
+    monkeypatch.setattr(learner.Learner, "prime",
+                        lambda self: (prime(self), primed.append(self.totals())))
+    res = render(rooms, opts, spp=1, seed=6, renderer=r)
+    (t,) = primed
+    subset = r.all_pixels[::learned.PRIME_STRIDE]
+    tree = DeviceScene(rooms).renderer(RenderOptions("tree", mis=False))
+    lum = tree.run_pass(6, learned.PRIME_SAMPLE, 1, subset).samples.reshape(-1, 3) @ np.array(
+        [0.2126, 0.7152, 0.0722])
+    assert 0 < t.trials.sum() <= subset.size and lum.sum() > 0
+    np.testing.assert_allclose(t.values.sum(), lum.sum(), rtol=1e-5)
+    np.testing.assert_allclose(t.ratios, t.trials, rtol=1e-5, atol=0)
+    assert res.metadata["learned_updates"][0] == 0
+    assert r.last_learner.updates[0].trained_cells > 0
+    # They change the choice at sample 0: the same render without them differs.
+    monkeypatch.setattr(learned, "PRIME_STRIDE", 0)
+    plain = render(rooms, opts, spp=1, seed=6, renderer=DeviceScene(rooms).renderer(opts))
+    assert not np.array_equal(plain.mean, res.mean)
+    assert plain.metadata["learned_updates"] == []
