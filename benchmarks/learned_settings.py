@@ -10,7 +10,7 @@ seeds; and the render seconds (kernels and the learner's host time) over the tre
 setting is a set of the estimator's constants: `groups` (LEARNED_GROUPS, the cut's nodes
 twice that), `grid` (cells along the scene's longest side at the finest level), `levels`
 (LEARNED_LEVELS), `prior` (PRIOR_SAMPLES), `factor_min` (LEARNED_FACTOR_MIN), `until`
-(LEARNED_UNTIL); the rest stay at their defaults. Each (scene, setting) runs in a process of
+(LEARNED_UNTIL), `prime` (PRIME_STRIDE, 0: no priming pass); the rest stay at their defaults. Each (scene, setting) runs in a process of
 its own, which sets them before the renderer is imported (they are compiled into the
 program). Writes DIR/learned_settings.json and .md.
 """
@@ -77,6 +77,8 @@ def apply(values: dict) -> None:
         L.PRIOR_SAMPLES = values["prior"]
     if "grid" in values:
         L.GRID_RESOLUTION = values["grid"]
+    if "prime" in values:
+        L.PRIME_STRIDE = values["prime"]
 
 
 def child(scene_name: str, estimator: str, values: dict, spp: int, seeds: int, ref_path: str,

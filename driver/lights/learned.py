@@ -27,10 +27,12 @@ positive pmf keeps one (the estimator stays unbiased), and `pmf` retraces the ve
 weights, so sample and pmf agree bit for bit and MIS works. An untrained cell is the tree.
 
 Reproducibility. The table used for sample index s is made from the samples of indices below
-the largest power of two <= s (none for s = 0): updates at fixed indices 1, 2, 4, 8, from
-sums taken in the records' own order (integer counts, and float64 sums of the float32
-values in record order). So an image depends only on (scene, options, seed, spp), never on
-the pass size.
+the largest power of two <= s and from a priming pass: before sample 0, one sample of every
+PRIME_STRIDE-th pixel at a sample index of its own (PRIME_SAMPLE), chosen by the tree, whose
+samples are thrown away (for s = 0 the priming's alone). Updates at fixed indices 0, 1, 2,
+4, 8, from sums taken in the records' own order (integer counts, and float64 sums of the
+float32 values in record order). So an image depends only on (scene, options, seed, spp),
+never on the pass size.
 """
 
 from __future__ import annotations
