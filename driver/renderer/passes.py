@@ -424,7 +424,7 @@ class Renderer:
         its own window), the samples thrown away, and its kernel seconds added to the
         pass's."""
         from manylights.lights.learned import PRIME_SAMPLE, PRIME_STRIDE
-        if not PRIME_STRIDE or learner.per_sample == 0:
+        if not PRIME_STRIDE or learner.per_sample == 0 or not learner.learning(0):
             return
         subset = (self.all_pixels if pixels is None
                   else np.ascontiguousarray(pixels, np.uint32))[::PRIME_STRIDE]
