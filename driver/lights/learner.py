@@ -151,6 +151,7 @@ class Learner:
     records_peak_bytes: int = 0
     table_peak_bytes: int = 0
     rendered_again: int = 0         # work-items rendered again for records that did not fit
+    primed_pixels: int = 0          # pixels of the priming pass (one sample each, not kept)
 
     def __post_init__(self):
         self.table = self.rows = None
@@ -219,10 +220,11 @@ class Learner:
         self.updates.append(Update(at, int(np.unique(self.sums.keys // MAX_GROUPS).size),
                                    time.perf_counter() - t0))
 
-    def prime(self) -> None:
-        """The tables for samples from 0 on, from a priming pass's records, the only ones
-        pending (passes.Renderer._prime)."""
+    def prime(self, pixels: int) -> None:
+        """The tables for samples from 0 on, from a priming pass's records (one sample of
+        `pixels` pixels), the only ones pending (passes.Renderer._prime)."""
         t0 = time.perf_counter()
+        self.primed_pixels = pixels
         self._sum_pending()
         self._set_table(*make_tables(self.sums.keys, self.sums.values, self.sums.ratios,
                                      self.layout))
@@ -300,6 +302,7 @@ class Learner:
                 "learned_update_seconds": sum(u.seconds for u in self.updates),
                 "learned_count_seconds": self.count_seconds,
                 "learned_rendered_again": self.rendered_again,
+                "learned_primed_pixels": self.primed_pixels,
                 "learned_bytes": self.nbytes,
                 "learned_host_bytes": self.host_bytes,
                 "learned_cells": CELLS, "learned_groups": self.layout.num_groups,

@@ -431,7 +431,7 @@ class Renderer:
         res = self._run_pass(seed, PRIME_SAMPLE, 1, subset, None,
                              learner.recording(True, 1, len(subset)))
         self._priming_seconds += res.kernel_seconds
-        learner.prime()
+        learner.prime(len(subset))
 
     def _take_priming_seconds(self) -> float:
         t, self._priming_seconds = self._priming_seconds, 0.0

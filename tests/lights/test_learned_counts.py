@@ -203,7 +203,7 @@ def test_priming_records_are_the_trees_samples_at_their_own_index(rooms, monkeyp
     primed = []
     prime = learner.Learner.prime
     monkeypatch.setattr(learner.Learner, "prime",
-                        lambda self: (prime(self), primed.append(self.totals())))
+                        lambda self, n: (prime(self, n), primed.append(self.totals())))
     res = render(rooms, opts, spp=1, seed=6, renderer=r)
     (t,) = primed
     subset = r.all_pixels[::learned.PRIME_STRIDE]
@@ -214,6 +214,7 @@ def test_priming_records_are_the_trees_samples_at_their_own_index(rooms, monkeyp
     np.testing.assert_allclose(t.values.sum(), lum.sum(), rtol=1e-5)
     np.testing.assert_allclose(t.ratios, t.trials, rtol=1e-5, atol=0)
     assert res.metadata["learned_updates"][0] == 0
+    assert res.metadata["learned_primed_pixels"] == subset.size
     assert r.last_learner.updates[0].trained_cells > 0
     # They change the choice at sample 0: the same render without them differs.
     monkeypatch.setattr(learned, "PRIME_STRIDE", 0)
