@@ -34,15 +34,26 @@ SWITCH_Z = 2.0
 # Candidates whose score is within this share of the lowest are taken as equally good: the
 # first of them in the candidates' order is chosen (a steady choice).
 TOLERANCE = 0.1
+# The seed of trial_pixels' places within their blocks.
+TRIAL_JITTER_KEY = 0x51A7E5
 
 
 def trial_pixels(width: int, height: int, stride: int) -> np.ndarray:
-    """Pixel indices of a regular grid, one pixel in each stride x stride block (at the
-    block's centre, inside the image), ascending."""
+    """Pixel indices of a stratified grid, ascending: one pixel in each stride x stride
+    block whose centre is inside the image, at a place in the block's part inside the image
+    drawn once per block (a fixed seed, TRIAL_JITTER_KEY). Not the block's centre: where a
+    candidate's variance lies in a few pixels on a regular pattern (the edges of a grid of
+    small lights), a fixed place in every block sees them too often or never, and the mean
+    over the grid is no estimate of the image's (`all` on rooms-1k: 0.0029 on the centres,
+    0.0081 over every pixel); over a random place in each block it is unbiased."""
     off = min(stride // 2, width - 1), min(stride // 2, height - 1)
-    xs = np.arange(off[0], width, stride)
-    ys = np.arange(off[1], height, stride)
-    return (ys[:, None] * width + xs[None, :]).ravel().astype(np.uint32)
+    bx = np.arange(off[0], width, stride) // stride * stride    # the blocks' first columns
+    by = np.arange(off[1], height, stride) // stride * stride
+    rng = np.random.default_rng(TRIAL_JITTER_KEY)
+    u = rng.random((2, by.size, bx.size))
+    x = bx[None, :] + (u[0] * np.minimum(stride, width - bx)[None, :]).astype(np.int64)
+    y = by[:, None] + (u[1] * np.minimum(stride, height - by)[:, None]).astype(np.int64)
+    return np.sort((y * width + x).ravel()).astype(np.uint32)
 
 
 def _spread_bits(v: np.ndarray) -> np.ndarray:

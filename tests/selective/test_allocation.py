@@ -19,8 +19,23 @@ def test_trial_pixels_one_per_block_inside_the_image():
     blocks = (y // s) * 100 + x // s
     assert len(np.unique(blocks)) == len(p)                      # at most one per block
     assert len(p) == len(range(2, w, s)) * len(range(2, h, s))   # every full block has one
-    assert np.all(x % s == 2) and np.all(y % s == 2)             # at the block's centre
-    assert list(trial_pixels(3, 1, 8)) == [2]                    # an image under one block
+    assert len(np.unique((x % s) * s + y % s)) == s * s          # not one place in each
+    assert np.array_equal(p, trial_pixels(w, h, s))              # the same every time
+    assert trial_pixels(3, 1, 8).tolist() in ([0], [1], [2])     # an image under one block
+
+
+def test_trial_pixels_mean_is_the_images_on_a_regular_pattern():
+    """A quantity on one pixel in every 4 x 4 block at the same place (the edges of a grid
+    of small lights): its mean over the trial grid estimates the image's, 1/16. One place
+    per block hits it with probability 1/16, so over 64 x 48 blocks the grid's mean has a
+    standard deviation of sqrt(1/16 * 15/16 / 3072) = 0.0044; the bound is 4 of them (a
+    fixed grid at one place in every block gets 0 or 1)."""
+    w, h, s = 256, 192, 4
+    x, y = np.meshgrid(np.arange(w), np.arange(h))
+    for place in ((1, 3), (2, 2), (0, 0)):
+        v = ((x % s == place[0]) & (y % s == place[1])).astype(float).ravel()
+        grid = v[trial_pixels(w, h, s)]
+        assert abs(grid.mean() - v.mean()) < 4 * 0.0044, place
 
 
 def test_tile_order_is_a_permutation_covering_tiles():
