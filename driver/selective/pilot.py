@@ -268,20 +268,6 @@ def held_out_pilot(acc: Accumulator, spp: int, radius: int, h: int, w: int) -> n
     return np.where(count > 0, a, relative_variance(m, v))
 
 
-def pilot_candidates(trials: list[Trial], pilot_samples: int,
-                     seconds_left: float | None) -> list[int]:
-    """The trials (indices) that may give the pilot its estimator: those that rendered
-    trial pixels and whose pilot (`pilot_samples` at their seconds per sample) fits in
-    `seconds_left` (None: no bound, a budget in samples). If none fits, the one of the
-    cheapest samples: a pilot that cannot fit should at least overrun the least (`all`
-    chosen on many-1000 at a budget of 0.1 s overran it 74 times)."""
-    rendered = [i for i, t in enumerate(trials) if t.pixels]
-    if seconds_left is None:
-        return rendered
-    fits = [i for i in rendered if pilot_samples * trials[i].seconds_per_sample <= seconds_left]
-    return fits or [min(rendered, key=lambda i: trials[i].seconds_per_sample)]
-
-
 def variance_pilot(scene: Scene, plan: Plan, base: RenderOptions, renderers: Renderers,
                    seed: int, pass_size: int | None, progress: bool,
                    clock: Clock | None = None) -> Pilot:
@@ -308,21 +294,13 @@ def variance_pilot(scene: Scene, plan: Plan, base: RenderOptions, renderers: Ren
         popts, chosen_by = explicit, "map.variance.estimator"
     elif any(t.pixels for t in trial.trials):
         # The pilot's estimator: the first candidate within allocation.TOLERANCE of the
-        # best score over the whole image (a steady choice), among those whose pilot fits
-        # in what a budget in seconds leaves after the trial.
-        left = None
-        if plan.budget_seconds is not None:
-            left = plan.budget_seconds - sum(t["seconds"] for t in trial.records)
-        among = pilot_candidates(trial.trials, vm.pilot_spp * num_pixels, left)
-        sub = [trial.trials[i] for i in among]
+        # best score over the whole image (a steady choice).
         everywhere = np.zeros(len(tpix), np.int64)
-        fallback = int(np.argmin([t.cost() for t in sub]))
-        pick, scores = choose_estimators(sub, everywhere, [0], fallback)
-        popts, chosen_by = cands[among[pick[0]]], "trial"
-        flip = choice_flip_rate(sub, everywhere, [0], fallback, pick)
-        choice_record = {**scores[0], "flip_rate": flip[0],
-                         "over_budget": [t.label for i, t in enumerate(trial.trials)
-                                         if i not in among]}
+        fallback = int(np.argmin([t.cost() for t in trial.trials]))
+        pick, scores = choose_estimators(trial.trials, everywhere, [0], fallback)
+        popts, chosen_by = cands[pick[0]], "trial"
+        flip = choice_flip_rate(trial.trials, everywhere, [0], fallback, pick)
+        choice_record = {**scores[0], "flip_rate": flip[0]}
     else:
         popts, chosen_by = default.validate(), "default"
     with Phase(clock, "pilot"):

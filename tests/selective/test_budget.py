@@ -12,7 +12,7 @@ from manylights.renderer.options import RenderOptions
 from manylights.selective.allocation import Trial, trial_pixels
 from manylights.selective.budget import choose_auto_estimators, pilot_options, plan_budget
 from manylights.selective.maps import region_pixels
-from manylights.selective.pilot import Pilot, pilot_candidates
+from manylights.selective.pilot import Pilot
 from manylights.selective.plan import Plan, Region, VarianceMap
 
 W = H = 16
@@ -82,17 +82,3 @@ def test_auto_estimators_are_new_options_where_a_candidate_is_surely_better():
     # No auto estimators: nothing to choose.
     fixed = plan(estimator="power")
     assert choose_auto_estimators(fixed, pilot, first.spp).options == {}
-
-
-def test_the_pilot_is_chosen_among_the_candidates_whose_pilot_fits_the_budget():
-    """With a budget in seconds, a candidate whose pilot (pilot samples at its seconds per
-    sample) costs more than what the trial left cannot give the pilot its estimator, however
-    low its variance; if none fits, the one of the cheapest samples does; with a budget in
-    samples every candidate that rendered may."""
-    a = np.ones(16)
-    trials = [Trial(UNIFORM, "cheap", a * 4, 1e-6), Trial(POWER, "costly", a * 0.01, 1e-4),
-              Trial(POWER, "none", np.full(16, np.nan), 1e-7)]       # rendered no pixel
-    assert pilot_candidates(trials, 1000, None) == [0, 1]
-    assert pilot_candidates(trials, 1000, 0.2) == [0, 1]              # 0.001 s and 0.1 s
-    assert pilot_candidates(trials, 1000, 0.05) == [0]                # costly's is 0.1 s
-    assert pilot_candidates(trials, 1000, 1e-4) == [0]                # none fits: cheapest
