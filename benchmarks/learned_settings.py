@@ -10,9 +10,10 @@ seeds; and the render seconds (kernels and the learner's host time) over the tre
 setting is a set of the estimator's constants: `groups` (LEARNED_GROUPS, the cut's nodes
 twice that), `grid` (cells along the scene's longest side at the finest level), `levels`
 (LEARNED_LEVELS), `prior` (PRIOR_SAMPLES), `factor_min` (LEARNED_FACTOR_MIN), `until`
-(LEARNED_UNTIL), `prime` (PRIME_STRIDE, 0: no priming pass); the rest stay at their defaults. Each (scene, setting) runs in a process of
-its own, which sets them before the renderer is imported (they are compiled into the
-program). Writes DIR/learned_settings.json and .md.
+(LEARNED_UNTIL), `prime` (PRIME_STRIDE, 0: no priming pass); the rest stay at their
+defaults. Each (scene, setting) runs in a process of its own, which sets them before the
+renderer is imported (they are compiled into the program). Writes DIR/learned_settings.json
+and .md.
 """
 
 from __future__ import annotations

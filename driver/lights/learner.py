@@ -212,23 +212,22 @@ class Learner:
         at = 1 << (min(sample0, LEARNED_UNTIL).bit_length() - 1) if sample0 > 0 else 0
         if at <= self.made_at:
             return
-        t0 = time.perf_counter()
-        self._sum_pending()
-        self._set_table(*make_tables(self.sums.keys, self.sums.values, self.sums.ratios,
-                                     self.layout))
+        self._update(at)
         self.made_at = at
-        self.updates.append(Update(at, int(np.unique(self.sums.keys // MAX_GROUPS).size),
-                                   time.perf_counter() - t0))
 
     def prime(self, pixels: int) -> None:
         """The tables for samples from 0 on, from a priming pass's records (one sample of
         `pixels` pixels), the only ones pending (passes.Renderer._prime)."""
-        t0 = time.perf_counter()
         self.primed_pixels = pixels
+        self._update(0)
+
+    def _update(self, at: int) -> None:
+        """Sum the pending records and make the tables used from sample `at` on."""
+        t0 = time.perf_counter()
         self._sum_pending()
         self._set_table(*make_tables(self.sums.keys, self.sums.values, self.sums.ratios,
                                      self.layout))
-        self.updates.append(Update(0, int(np.unique(self.sums.keys // MAX_GROUPS).size),
+        self.updates.append(Update(at, int(np.unique(self.sums.keys // MAX_GROUPS).size),
                                    time.perf_counter() - t0))
 
     def _set_table(self, cells: np.ndarray, rows: np.ndarray) -> None:
