@@ -201,7 +201,7 @@ def split_at_boundaries(sample0: int, count: int) -> list[tuple[int, int]]:
 
 
 def make_tables(keys: np.ndarray, value_sums: np.ndarray, ratio_sums: np.ndarray,
-                layout: LearnedLayout) -> tuple[np.ndarray, np.ndarray]:
+                layout: LearnedLayout, device=None) -> tuple[np.ndarray, np.ndarray]:
     """The factors of the cells that have records, from their per-(cell, group) sums (sorted
     `keys` cell * MAX_GROUPS + group, beside each the sum of the records' estimates and that
     of their ratios of the tree's pmf to the pmf they were chosen with): (cells,) int64 and
@@ -221,32 +221,43 @@ def make_tables(keys: np.ndarray, value_sums: np.ndarray, ratio_sums: np.ndarray
     finest cells relative to the cell's largest, round(255 a_x / max a), at least FACTOR_MIN;
     a cell whose estimates are all 0 keeps FACTOR_ONE (the tree's own weights). At most
     MAX_ROWS cells get rows: those the tree would have sampled most (largest P at the root;
-    the others keep FACTOR_ONE)."""
+    the others keep FACTOR_ONE). `device`: a learned_tables.DeviceTables, which makes each
+    level's estimates on an OpenCL device with the same arithmetic (the same tables)."""
+    levels = table_levels(keys, value_sums, ratio_sums, layout)
+    if device is not None:
+        return device.tables(levels, layout)
+    above = None                  # (cells, a (nodes, cells)) of the level above
+    for level in range(LEVELS - 1, 0, -1):
+        above = _level_estimates(*levels[level], layout, above)
+    return _level_estimates(*levels[0], layout, above, rows=True)
+
+
+def table_levels(keys: np.ndarray, value_sums: np.ndarray, ratio_sums: np.ndarray,
+                 layout: LearnedLayout) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """make_tables' sums at each level, finest first: (sorted keys, sums of the estimates,
+    sums of the ratios), the keys in the layout's groups; the finest level's cells at most
+    MAX_ROWS, those the tree would have sampled most (largest sum of ratios)."""
     g = layout.num_groups
     keys = np.asarray(keys, np.int64)
     in_layout = (keys % MAX_GROUPS) < g
     keys = keys[in_layout]
     value_sums = np.asarray(value_sums, np.float64)[in_layout]
     ratio_sums = np.asarray(ratio_sums, np.float64)[in_layout]
-    # The sums at each level, finest first: a parent's are its children's, added in the
-    # order of their keys (np.bincount adds in input order).
+    # A parent's sums are its children's, added in the order of their keys (np.bincount
+    # adds in input order).
     levels = [(keys, value_sums, ratio_sums)]
     for _ in range(LEVELS - 1):
         k, v, r = levels[-1]
         parent = (k // MAX_GROUPS >> 3) * MAX_GROUPS + k % MAX_GROUPS
         u, _, (pv, pr) = sums_by_key(parent, v, r)
         levels.append((u, pv, pr))
-    # At most MAX_ROWS finest cells get rows: those the tree would have sampled most.
     cells, first, col = _cell_runs(levels[0][0] // MAX_GROUPS)
     if cells.size > MAX_ROWS:
         p_root = np.add.reduceat(levels[0][2], first)
         pick = np.zeros(cells.size, bool)
         pick[np.argsort(-p_root, kind="stable")[:MAX_ROWS]] = True
         levels[0] = tuple(a[pick[col]] for a in levels[0])
-    above = None                  # (cells, a (nodes, cells)) of the level above
-    for level in range(LEVELS - 1, 0, -1):
-        above = _level_estimates(*levels[level], layout, above)
-    return _level_estimates(*levels[0], layout, above, rows=True)
+    return levels
 
 
 def sums_by_key(keys: np.ndarray, *weights: np.ndarray):

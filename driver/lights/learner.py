@@ -152,6 +152,9 @@ class Learner:
     table_peak_bytes: int = 0
     rendered_again: int = 0         # work-items rendered again for records that did not fit
     primed_pixels: int = 0          # pixels of the priming pass (one sample each, not kept)
+    # Makes the tables on the device (lights.learned_tables), where it has doubles; None:
+    # on the host (the same tables).
+    device_tables: object = None
 
     def __post_init__(self):
         self.table = self.rows = None
@@ -226,7 +229,7 @@ class Learner:
         t0 = time.perf_counter()
         self._sum_pending()
         self._set_table(*make_tables(self.sums.keys, self.sums.values, self.sums.ratios,
-                                     self.layout))
+                                     self.layout, self.device_tables))
         self.updates.append(Update(at, int(np.unique(self.sums.keys // MAX_GROUPS).size),
                                    time.perf_counter() - t0))
 

@@ -208,6 +208,11 @@ class Renderer:
         kernels = {k.function_name for k in self.program.all_kernels()}
         self.sums_kernel = (cl.Kernel(self.program, "render_pass_sums")
                             if "render_pass_sums" in kernels else None)
+        # And they make a learning estimator's tables (lights.learned_tables).
+        self._device_tables = None
+        if self.estimator.learns:
+            from manylights.lights.learned_tables import DeviceTables
+            self._device_tables = DeviceTables.for_context(self.ctx, self.queue)
         self.compile_seconds = time.perf_counter() - t0
 
     @property
@@ -409,7 +414,8 @@ class Renderer:
         integrator, max_depth = resolve_integrator(self.scene, self.options)
         per_sample = outcomes_per_sample(integrator, max_depth, self.options.rr_depth,
                                          self.options.shadow_rays)
-        return Learner(self.ctx, self.queue, self._learned_layout, per_sample)
+        return Learner(self.ctx, self.queue, self._learned_layout, per_sample,
+                       device_tables=self._device_tables)
 
     @staticmethod
     def _learner_key(pixels) -> bytes:
