@@ -15,6 +15,9 @@ from manylights.renderer.program import ProgramSpec, build
 PROGRAM = ProgramSpec(("lights/learned_tables.cl",), (), ())
 # The scratch of per-node sums a launch uses at most (a launch covers as many cells as fit).
 SCRATCH_BYTES = 16 << 20
+# Work-items per work-group, fixed: PoCL compiles a kernel anew for each work-group size it
+# meets, and the runtime's own choice would follow each level's number of cells.
+LOCAL_SIZE = 16
 
 
 class DeviceTables:
@@ -26,6 +29,12 @@ class DeviceTables:
         self.ctx, self.queue = ctx, queue
         self.kernel = cl.Kernel(build(ctx, PROGRAM), "learned_level")
         self._layout = None
+        # One launch of no cells: the work-group's compilation happens here, at start-up,
+        # not in the render's first table update.
+        one = self._buffer(np.zeros(1, np.float64))
+        self._launch(0, 0, 1, one, one, one, one, one, one, one, 0, None, None, one, one,
+                     None, None)
+        queue.finish()
 
     @classmethod
     def for_context(cls, ctx, queue) -> "DeviceTables | None":
@@ -50,6 +59,15 @@ class DeviceTables:
                             self._buffer(layout.node_child.astype(np.int32)),
                             self._buffer(interior.astype(np.int32)), interior.size)
         return self._layout[1:]
+
+    def _launch(self, cell0, cells, nodes, key_first, key_group, key_value, key_ratio,
+                group_node, node_child, interior, num_interior, parent_row, above, sums,
+                est, table, lit):
+        size = max(1, -(-cells // LOCAL_SIZE)) * LOCAL_SIZE
+        self.kernel(self.queue, (size,), (LOCAL_SIZE,), np.uint32(cell0), np.uint32(cells),
+                    np.uint32(nodes), key_first, key_group, key_value, key_ratio, group_node,
+                    node_child, interior, np.uint32(num_interior), parent_row, above,
+                    np.float64(PRIOR_SAMPLES), sums, est, table, lit)
 
     def tables(self, levels: list, layout: LearnedLayout) -> tuple[np.ndarray, np.ndarray]:
         """make_tables' (cells, rows) from its table_levels (finest first)."""
@@ -81,12 +99,9 @@ class DeviceTables:
                 est = cl.Buffer(self.ctx, mf.READ_WRITE, 8 * nodes * n)
                 table = lit = None
             for c0 in range(0, n, chunk):
-                m = min(chunk, n - c0)
-                self.kernel(self.queue, (m,), None, np.uint32(c0), np.uint32(m),
-                            np.uint32(nodes), *bufs, group_node, node_child, interior,
-                            np.uint32(num_interior), parent_row,
-                            None if above is None else above[1], np.float64(PRIOR_SAMPLES),
-                            sums, est, table, lit)
+                self._launch(c0, min(chunk, n - c0), nodes, *bufs, group_node, node_child,
+                             interior, num_interior, parent_row,
+                             None if above is None else above[1], sums, est, table, lit)
             above = (cells, est)
         rows = np.empty((n, MAX_NODES), np.uint8)
         on = np.empty(n, np.uint8)
