@@ -10,7 +10,8 @@ seeds; and the render seconds (kernels and the learner's host time) over the tre
 setting is a set of the estimator's constants: `groups` (LEARNED_GROUPS, the cut's nodes
 twice that), `grid` (cells along the scene's longest side at the finest level), `levels`
 (LEARNED_LEVELS), `prior` (PRIOR_SAMPLES), `factor_min` (LEARNED_FACTOR_MIN), `until`
-(LEARNED_UNTIL), `prime` (PRIME_STRIDE, 0: no priming pass); the rest stay at their
+(LEARNED_UNTIL), `prime` (PRIME_STRIDE, 0: no priming pass), `moment` (MOMENT: 1, factors
+from the records' mean; 2, from their second moment); the rest stay at their
 defaults. Each (scene, setting) runs in a process of its own, which sets them before the
 renderer is imported (they are compiled into the program). Writes DIR/learned_settings.json
 and .md.
@@ -80,6 +81,8 @@ def apply(values: dict) -> None:
         L.GRID_RESOLUTION = values["grid"]
     if "prime" in values:
         L.PRIME_STRIDE = values["prime"]
+    if "moment" in values:
+        L.MOMENT = values["moment"]
 
 
 def child(scene_name: str, estimator: str, values: dict, spp: int, seeds: int, ref_path: str,

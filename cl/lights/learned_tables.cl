@@ -11,14 +11,17 @@
  * key_first[i] .. key_first[i + 1] - 1 (a group and the sums of the estimates and of the
  * ratios). sums: (chunk, 2, nodes) scratch, the cell's per-node sums, a chunk's worth.
  * Coarser levels (parent_row NULL: the coarsest) write their estimates to est (cells,
- * nodes); the finest (table not NULL) its row of factors and whether it has one (lit). */
+ * nodes); the finest (table not NULL) its row of factors and whether it has one (lit):
+ * a node's byte is the number of the FACTOR_ONE thresholds (learned.factor_thresholds) at
+ * most its estimate's share of the cell's largest, at least LEARNED_FACTOR_MIN. */
 kernel void learned_level(uint cell0, uint cells, uint nodes,
                           global const uint *key_first, global const uchar *key_group,
                           global const double *key_value, global const double *key_ratio,
                           global const int *group_node, global const int *node_child,
                           global const int *interior, uint num_interior,
                           global const int *parent_row, global const double *above,
-                          double prior_samples, global double *sums, global double *est,
+                          double prior_samples, global const double *thresholds,
+                          global double *sums, global double *est,
                           global uchar *table, global uchar *lit)
 {
     #pragma OPENCL FP_CONTRACT OFF
@@ -62,11 +65,19 @@ kernel void learned_level(uint cell0, uint cells, uint nodes,
     global uchar *row = table + (size_t)i * LEARNED_NODES;
     lit[i] = top > 0.0;
     for (uint x = 0u; x < LEARNED_NODES; ++x) {
-        double q = LEARNED_FACTOR_ONE;
+        uint q = LEARNED_FACTOR_ONE;
         if (top > 0.0 && x < nodes) {
-            q = rint(c[x] / top * (double)LEARNED_FACTOR_ONE);
-            q = q < (double)LEARNED_FACTOR_MIN ? (double)LEARNED_FACTOR_MIN
-              : (q > (double)LEARNED_FACTOR_ONE ? (double)LEARNED_FACTOR_ONE : q);
+            /* How many thresholds are at most the share (numpy's searchsorted, right). */
+            double t = c[x] / top;
+            uint lo = 0u, hi = LEARNED_FACTOR_ONE;
+            while (lo < hi) {
+                uint mid = (lo + hi) >> 1;
+                if (thresholds[mid] <= t)
+                    lo = mid + 1u;
+                else
+                    hi = mid;
+            }
+            q = max(lo, (uint)LEARNED_FACTOR_MIN);
         }
         row[x] = (uchar)q;
     }

@@ -10,15 +10,17 @@ it). Every next-event sample of the learning window leaves a record
 (manylights.lights.learner, which also holds a render's state): its (cell, group), whether
 its light arrived, its estimate (luminance) and the ratio of the tree's own pmf of its light
 to the pmf it was chosen with. From their sums the host estimates, for every node x of the
-tree down to the cut, what the lights below x bring to the cell per unit of the tree's
-probability of choosing below x, a_x (make_tables), and stores it per cell as a byte
-relative to the cell's largest: the factor k / 255 on that node's importance, k at least
-LEARNED_FACTOR_MIN (only the finest cells have tables: the coarser ones are priors).
-Weighing the tree by a_x sends its choices where the light comes from: it corrects both the
-importance bounds (which overrate a cluster of lights near the point) and visibility (a node
-whose samples were blocked brings nothing). The ratio makes the estimate right whatever
-tables chose the samples: the sum of ratios below x estimates how often the tree alone would
-have chosen below x.
+tree down to the cut, the square root of the second moment of what the lights below x bring
+to the cell per unit of the tree's probability of choosing below x (make_tables), and
+stores it per cell as a byte relative to the cell's largest: the factor k / 255 on that
+node's importance, k at least LEARNED_FACTOR_MIN (only the finest cells have tables: the
+coarser ones are priors). Weighing the tree by it sends its choices where the light comes
+from: it corrects both the importance bounds (which overrate a cluster of lights near the
+point) and visibility (a node whose samples were blocked brings nothing), and the second
+moment (rather than the mean) gives more to the lights that only some of the cell's points
+see, as a variance-optimal choice must. The ratio makes the estimate right whatever tables
+chose the samples: the sum of ratios below x estimates how often the tree alone would have
+chosen below x.
 
 How it samples. Exactly as `tree`, with each node's importance down to the cut multiplied by
 its cell's factor: the descent spends fewer choices on the walls' other side and on lights
@@ -62,6 +64,10 @@ PRIOR_SAMPLES = 16.0
 # of the error where learning pays most (docs/visibility.md). 0: no priming.
 PRIME_STRIDE = 8
 PRIME_SAMPLE = 2**32 - 1
+# What a record adds to its (cell, group)'s moments (record_moments): 1, its estimate X; 2,
+# X^2 / r, r its ratio of the tree's pmf to the pmf it was chosen with, and the factors are
+# then the square roots of the estimates (make_tables). docs/visibility.md has both measured.
+MOMENT = 2
 # sums_by_key's dense slots are used up to DENSE_SLOTS_MIN of them, or DENSE_SLOTS_PER_KEY
 # per key where there are more keys: past that a sort is cheaper than the slots' memory.
 DENSE_SLOTS_MIN = 1 << 16
@@ -200,30 +206,36 @@ def split_at_boundaries(sample0: int, count: int) -> list[tuple[int, int]]:
     return out
 
 
-def make_tables(keys: np.ndarray, value_sums: np.ndarray, ratio_sums: np.ndarray,
+def make_tables(keys: np.ndarray, moment_sums: np.ndarray, ratio_sums: np.ndarray,
                 layout: LearnedLayout, device=None) -> tuple[np.ndarray, np.ndarray]:
     """The factors of the cells that have records, from their per-(cell, group) sums (sorted
-    `keys` cell * MAX_GROUPS + group, beside each the sum of the records' estimates and that
-    of their ratios of the tree's pmf to the pmf they were chosen with): (cells,) int64 and
-    (cells, MAX_NODES) uint8 rows; every other cell keeps FACTOR_ONE (cell_factors). For each
-    node x down to the cut, over the groups below it, at the coarsest level:
+    `keys` cell * MAX_GROUPS + group, beside each the sum of the records' moments,
+    record_moments, and that of their ratios r of the tree's pmf to the pmf they were chosen
+    with): (cells,) int64 and (cells, MAX_NODES) uint8 rows; every other cell keeps
+    FACTOR_ONE (cell_factors). For each node x down to the cut, over the groups below it, at
+    the coarsest level:
 
-        a_x = (sum of estimates + PRIOR m) / (sum of ratios + PRIOR),
+        a_x = (sum of moments + PRIOR m) / (sum of r + PRIOR),
 
-    m the cell's own (sum of estimates) / (sum of ratios), and at each finer level the same
-    with the parent cell's a_x in place of m (a cell's parent is cell >> 3, its sums those of
-    its children: cl/lights/learned.cl's hash). The sum of the estimates of the samples below
-    x estimates what the lights below x bring to the cell (C_x), that of the ratios how
-    often the tree alone would have chosen below x (P_x), so a_x ~ C_x / P_x: weighing the
-    tree's importance by it sends the choices where the light comes from, its visibility
-    included (a node whose samples were all blocked gets a small factor). The PRIOR
-    pseudo-samples keep a node of few samples near its parent cell's estimate. Stored for the
-    finest cells relative to the cell's largest, round(255 a_x / max a), at least FACTOR_MIN;
-    a cell whose estimates are all 0 keeps FACTOR_ONE (the tree's own weights). At most
-    MAX_ROWS cells get rows: those the tree would have sampled most (largest P at the root;
-    the others keep FACTOR_ONE). `device`: a learned_tables.DeviceTables, which makes each
-    level's estimates on an OpenCL device with the same arithmetic (the same tables)."""
-    levels = table_levels(keys, value_sums, ratio_sums, layout)
+    m the cell's own (sum of moments) / (sum of r), and at each finer level the same with the
+    parent cell's a_x in place of m (a cell's parent is cell >> 3, its sums those of its
+    children: cl/lights/learned.cl's hash). With MOMENT 2 a record's moment is X^2 / r, X
+    its estimate, and the sum of them below x estimates the sum over the lights below x of
+    their second moment over the tree's pmf (S_x), the sum of r how often the tree alone
+    would have chosen below x (P_x); the factor is f_x = sqrt(a_x) ~ sqrt(S_x / P_x), the
+    variance-optimal correction of the tree's pmf that one factor per (cell, node) can make
+    over a cell whose points see the lights differently (with MOMENT 1, X itself: the
+    factor a_x ~ C_x / P_x, what the lights below x bring per unit of the tree's
+    probability, optimal where every point of the cell sees the same). Either way a node
+    whose samples were blocked gets a small factor. The PRIOR pseudo-samples keep a node of
+    few samples near its parent cell's estimate. Stored for the finest cells relative to
+    the cell's largest, the byte nearest 255 f_x / max f (factor_thresholds), at least
+    FACTOR_MIN; a cell whose moments
+    are all 0 keeps FACTOR_ONE (the tree's own weights). At most MAX_ROWS cells get rows:
+    those the tree would have sampled most (largest P at the root; the others keep
+    FACTOR_ONE). `device`: a learned_tables.DeviceTables, which makes each level's
+    estimates on an OpenCL device with the same arithmetic (the same tables)."""
+    levels = table_levels(keys, moment_sums, ratio_sums, layout)
     if device is not None:
         return device.tables(levels, layout)
     above = None                  # (cells, a (nodes, cells)) of the level above
@@ -232,20 +244,20 @@ def make_tables(keys: np.ndarray, value_sums: np.ndarray, ratio_sums: np.ndarray
     return _level_estimates(*levels[0], layout, above, rows=True)
 
 
-def table_levels(keys: np.ndarray, value_sums: np.ndarray, ratio_sums: np.ndarray,
+def table_levels(keys: np.ndarray, moment_sums: np.ndarray, ratio_sums: np.ndarray,
                  layout: LearnedLayout) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """make_tables' sums at each level, finest first: (sorted keys, sums of the estimates,
+    """make_tables' sums at each level, finest first: (sorted keys, sums of the moments,
     sums of the ratios), the keys in the layout's groups; the finest level's cells at most
     MAX_ROWS, those the tree would have sampled most (largest sum of ratios)."""
     g = layout.num_groups
     keys = np.asarray(keys, np.int64)
     in_layout = (keys % MAX_GROUPS) < g
     keys = keys[in_layout]
-    value_sums = np.asarray(value_sums, np.float64)[in_layout]
+    moment_sums = np.asarray(moment_sums, np.float64)[in_layout]
     ratio_sums = np.asarray(ratio_sums, np.float64)[in_layout]
     # A parent's sums are its children's, added in the order of their keys (np.bincount
     # adds in input order).
-    levels = [(keys, value_sums, ratio_sums)]
+    levels = [(keys, moment_sums, ratio_sums)]
     for _ in range(LEVELS - 1):
         k, v, r = levels[-1]
         parent = (k // MAX_GROUPS >> 3) * MAX_GROUPS + k % MAX_GROUPS
@@ -258,6 +270,16 @@ def table_levels(keys: np.ndarray, value_sums: np.ndarray, ratio_sums: np.ndarra
         pick[np.argsort(-p_root, kind="stable")[:MAX_ROWS]] = True
         levels[0] = tuple(a[pick[col]] for a in levels[0])
     return levels
+
+
+def record_moments(estimates: np.ndarray, ratios: np.ndarray) -> np.ndarray:
+    """(n,) float64: what each record adds to its (cell, group)'s moments, from its estimate
+    X and ratio r (float64): X (MOMENT 1) or X^2 / r (MOMENT 2; 0 where r is 0, which a
+    chosen light's tree pmf, positive, does not give but a float32 ratio may underflow to)."""
+    if MOMENT == 1:
+        return estimates
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(ratios > 0, estimates * estimates / ratios, 0.0)
 
 
 def sums_by_key(keys: np.ndarray, *weights: np.ndarray):
@@ -298,7 +320,7 @@ def _cell_runs(cell_of: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     return cell_of[first], first, np.cumsum(starts) - 1
 
 
-def _level_estimates(keys, value_sums, ratio_sums, layout, above, rows=False):
+def _level_estimates(keys, moment_sums, ratio_sums, layout, above, rows=False):
     """One level's cells (those with samples) and their a_x ((nodes, cells) float64): with
     PRIOR pseudo-samples at the cell's mean (above None: the coarsest level) or at the
     parent's a_x (above: the parent level's (cells, a)). `rows`: the finest level, whose
@@ -312,6 +334,7 @@ def _level_estimates(keys, value_sums, ratio_sums, layout, above, rows=False):
     if rows:
         out = np.full((cells.size, MAX_NODES), FACTOR_ONE, np.uint8)
         lit = np.zeros(cells.size, bool)
+        thresholds = factor_thresholds()
     else:
         out = np.empty((layout.num_nodes, cells.size))
     # Cells in chunks, so that the dense (groups, 2, chunk) and (nodes, 2, chunk) arrays stay
@@ -321,7 +344,7 @@ def _level_estimates(keys, value_sums, ratio_sums, layout, above, rows=False):
         c1 = min(cells.size, c0 + chunk)
         k0, k1 = np.searchsorted(col, [c0, c1])
         both = np.zeros((g, 2, c1 - c0))
-        both[group_of[k0:k1], 0, col[k0:k1] - c0] = value_sums[k0:k1]
+        both[group_of[k0:k1], 0, col[k0:k1] - c0] = moment_sums[k0:k1]
         both[group_of[k0:k1], 1, col[k0:k1] - c0] = ratio_sums[k0:k1]
         sums = node_sums(both, layout)
         c, p = sums[:, 0], sums[:, 1]
@@ -336,16 +359,23 @@ def _level_estimates(keys, value_sums, ratio_sums, layout, above, rows=False):
             continue
         top = a.max(axis=0)
         on = top > 0
-        a = a[:, on] / top[on]
-        a *= FACTOR_ONE
-        np.rint(a, out=a)
-        np.clip(a, FACTOR_MIN, FACTOR_ONE, out=a)
+        q = np.searchsorted(thresholds, a[:, on] / top[on], side="right")
         idx = np.flatnonzero(on) + c0
-        out[idx, :layout.num_nodes] = a.T.astype(np.uint8)
+        out[idx, :layout.num_nodes] = np.maximum(q, FACTOR_MIN).T.astype(np.uint8)
         lit[idx] = True
     if rows:
         return cells[lit].astype(np.int64), out[lit]
     return cells, out
+
+
+def factor_thresholds() -> np.ndarray:
+    """(FACTOR_ONE,) float64: the byte of a node whose estimate is a share t of its cell's
+    largest is the number of these at most t (before the floor FACTOR_MIN): ((k - 1/2) /
+    FACTOR_ONE)^MOMENT for k = 1 .. FACTOR_ONE, so that the byte k is the nearest to
+    FACTOR_ONE t^(1/MOMENT), the square root taken exactly (by comparing squares) where a
+    device's sqrt need not be correctly rounded."""
+    x = (np.arange(1, FACTOR_ONE + 1) - 0.5) / FACTOR_ONE
+    return x * x if MOMENT == 2 else x
 
 
 def cell_factors(cells: np.ndarray, rows: np.ndarray, cell: int) -> np.ndarray:

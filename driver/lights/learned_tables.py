@@ -9,7 +9,8 @@ from __future__ import annotations
 import numpy as np
 
 from manylights.constants import LEARNED_GROUPS as MAX_GROUPS, LEARNED_NODES as MAX_NODES
-from manylights.lights.learned import PRIOR_SAMPLES, LearnedLayout, _cell_runs
+from manylights.lights import learned
+from manylights.lights.learned import LearnedLayout, _cell_runs
 from manylights.renderer.program import ProgramSpec, build
 
 PROGRAM = ProgramSpec(("lights/learned_tables.cl",), (), ())
@@ -29,6 +30,7 @@ class DeviceTables:
         self.ctx, self.queue = ctx, queue
         self.kernel = cl.Kernel(build(ctx, PROGRAM), "learned_level")
         self._layout = None
+        self._thresholds = self._buffer(learned.factor_thresholds())
         # One launch of no cells: the work-group's compilation happens here, at start-up,
         # not in the render's first table update.
         one = self._buffer(np.zeros(1, np.float64))
@@ -67,7 +69,8 @@ class DeviceTables:
         self.kernel(self.queue, (size,), (LOCAL_SIZE,), np.uint32(cell0), np.uint32(cells),
                     np.uint32(nodes), key_first, key_group, key_value, key_ratio, group_node,
                     node_child, interior, np.uint32(num_interior), parent_row, above,
-                    np.float64(PRIOR_SAMPLES), sums, est, table, lit)
+                    np.float64(learned.PRIOR_SAMPLES), self._thresholds, sums, est, table,
+                    lit)
 
     def tables(self, levels: list, layout: LearnedLayout) -> tuple[np.ndarray, np.ndarray]:
         """make_tables' (cells, rows) from its table_levels (finest first)."""

@@ -37,7 +37,8 @@ import numpy as np
 from manylights.constants import (LEARNED_CELLS as CELLS,
                                   LEARNED_GROUPS as MAX_GROUPS, LEARNED_NODES as MAX_NODES,
                                   LEARNED_UNTIL)
-from manylights.lights.learned import LearnedLayout, make_tables, sums_by_key, table_buffers
+from manylights.lights.learned import (LearnedLayout, make_tables, record_moments, sums_by_key,
+                                       table_buffers)
 
 # A launch's records at most: bounds the learning window's device memory. A record is a
 # uint code and two floats.
@@ -71,15 +72,16 @@ def outcomes_per_sample(integrator: str, max_depth: int, rr_depth: int,
 @dataclass
 class GroupSums:
     """Per-(cell, group) sums of records, only for the (cell, group)s that have any: `keys`
-    (sorted, cell * MAX_GROUPS + group) and beside each its trials, hits (int64), summed
-    estimates and summed ratios (float64)."""
+    (sorted, cell * MAX_GROUPS + group) and beside each its trials, hits (int64), and in
+    float64 the summed moments (learned.record_moments: each record's estimate X, or X^2 / r
+    with learned.MOMENT 2) and the summed ratios r."""
     keys: np.ndarray
     trials: np.ndarray
     hits: np.ndarray
-    values: np.ndarray
+    moments: np.ndarray
     ratios: np.ndarray
 
-    FIELDS = ("keys", "trials", "hits", "values", "ratios")
+    FIELDS = ("keys", "trials", "hits", "moments", "ratios")
 
     @classmethod
     def empty(cls) -> "GroupSums":
@@ -95,8 +97,9 @@ class GroupSums:
         order = np.argsort(rows, kind="stable")
         code = np.asarray(codes, np.int64)[order]
         v = np.asarray(values, np.float32).reshape(-1, 2)[order].astype(np.float64)
-        keys, trials, (hits, value, ratio) = sums_by_key(code >> 1, code & 1, v[:, 0], v[:, 1])
-        return cls(keys, trials.astype(np.int64), hits.astype(np.int64), value, ratio)
+        keys, trials, (hits, moment, ratio) = sums_by_key(
+            code >> 1, code & 1, record_moments(v[:, 0], v[:, 1]), v[:, 1])
+        return cls(keys, trials.astype(np.int64), hits.astype(np.int64), moment, ratio)
 
     def __add__(self, later: "GroupSums") -> "GroupSums":
         """These sums and a later window's: each key's own sum plus the later one (the
@@ -162,7 +165,7 @@ class Learner:
         # (make_tables); every other cell has the tree's own weights.
         self._set_table(np.zeros(0, np.int64), np.zeros((0, MAX_NODES), np.uint8))
         # Per (cell, group) where records fell: trials, hits, and in float64 the records'
-        # estimates and their ratios of the tree's pmf to the pmf they were chosen with.
+        # moments and their ratios of the tree's pmf to the pmf they were chosen with.
         self.sums = GroupSums.empty()
         # The records of the tables' current window not yet summed: (work-item, code,
         # values), summed in GroupSums.of_records' order when the window ends.
@@ -228,7 +231,7 @@ class Learner:
         """Sum the pending records and make the tables used from sample `at` on."""
         t0 = time.perf_counter()
         self._sum_pending()
-        self._set_table(*make_tables(self.sums.keys, self.sums.values, self.sums.ratios,
+        self._set_table(*make_tables(self.sums.keys, self.sums.moments, self.sums.ratios,
                                      self.layout, self.device_tables))
         self.updates.append(Update(at, int(np.unique(self.sums.keys // MAX_GROUPS).size),
                                    time.perf_counter() - t0))
@@ -258,7 +261,7 @@ class Learner:
             self.pending = []
 
     STATE_KEYS = (("table_cells", np.int64), ("table_rows", np.uint8),
-                  *((f"sum_{f}", np.float64 if f in ("values", "ratios") else np.int64)
+                  *((f"sum_{f}", np.float64 if f in ("moments", "ratios") else np.int64)
                     for f in GroupSums.FIELDS),
                   ("pending_items", np.int64), ("pending_codes", np.uint32),
                   ("pending_values", np.float32))

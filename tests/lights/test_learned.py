@@ -82,9 +82,10 @@ def reference_tables(values, ratios, lay):
 
 
 def test_tables_from_sums():
-    """The factors from the sums of the records' estimates and pmf ratios: a_x = (C_x +
+    """The factors from the sums of the records' moments and pmf ratios: a_x = (S_x +
     prior m) / (P_x + prior), m the parent cell's a_x (the cell's mean at the coarsest
-    level), relative to the cell's largest, at least the floor."""
+    level); their square roots (learned.MOMENT 2) relative to the cell's largest, at least
+    the floor."""
     tree = build_light_tree(random_lights(300, seed=3))
     lay = learned.build_layout(tree, [-5, -5, -5], [5, 5, 5])
     g = lay.num_groups
@@ -107,8 +108,9 @@ def test_tables_from_sums():
     assert np.all(rows[:, lay.num_nodes:] == LEARNED_FACTOR_ONE)
     assert np.all(t[0] == LEARNED_FACTOR_ONE) and np.all(t[cells - 1] == LEARNED_FACTOR_ONE)
     a = reference_tables(values, ratios, lay)
+    f = np.sqrt(a) if learned.MOMENT == 2 else a
     for cell in (1, 2, 3):
-        want = np.clip(np.rint(a[cell] / a[cell].max() * LEARNED_FACTOR_ONE),
+        want = np.clip(np.rint(f[cell] / f[cell].max() * LEARNED_FACTOR_ONE),
                        LEARNED_FACTOR_MIN, LEARNED_FACTOR_ONE)
         np.testing.assert_array_equal(t[cell][:lay.num_nodes], want)
     # Group 0's node, which brings 100 times the others' light a sample, has the largest
@@ -116,9 +118,11 @@ def test_tables_from_sums():
     # got nothing, has its parent's ranking: group 0 first as well.
     x = lay.group_node[0]
     others = np.flatnonzero(~lay.node_groups[:, 0])
+    assert others.size
     for cell in (1, 3):
         assert t[cell][x] == LEARNED_FACTOR_ONE
-        assert others.size and np.all(t[cell][others] < LEARNED_FACTOR_ONE // 2)
+        assert np.all(t[cell][others] < (LEARNED_FACTOR_ONE // 2 if cell == 3 else
+                                         LEARNED_FACTOR_ONE))
 
 
 def test_rows_past_the_cap_go_to_the_cells_sampled_most(monkeypatch):

@@ -40,17 +40,30 @@ def test_group_sums_of_records_and_their_sum():
     k53, k03 = 5 * LEARNED_GROUPS + 1, 3
     assert list(a.keys) == [k03, k53]
     assert list(a.trials) == [2, 3] and list(a.hits) == [1, 2]
-    assert list(a.values) == [3 + 5, 2 + 4 + 1] and list(a.ratios) == [80, 70]
+    # Each record's moment (learned.record_moments: X^2 / r), added by work-item.
+    m = {x: learned.record_moments(np.float64(x), np.float64(10 * x)) for x in range(1, 6)}
+    assert list(a.moments) == [m[3] + m[5], m[2] + m[4] + m[1]]
+    assert list(a.ratios) == [80, 70]
     b = learner.GroupSums.of_records(np.array([0]), np.array([code(9, 0, 1)], np.uint32),
                                      np.array([[0.5, 1.0]], np.float32))
     c = a + b
     assert list(c.keys) == [k03, k53, 9 * LEARNED_GROUPS]
-    assert list(c.trials) == [2, 3, 1] and list(c.values) == [8, 7, 0.5]
+    assert list(c.trials) == [2, 3, 1] and list(c.moments) == [*a.moments, 0.25]
     assert list(c.hits) == [1, 2, 1] and list(c.ratios) == [80, 70, 1]
     d = c + a                               # keys of both, and keys of one only
     assert list(d.keys) == [k03, k53, 9 * LEARNED_GROUPS]
-    assert list(d.trials) == [4, 6, 1] and list(d.values) == [16, 14, 0.5]
+    assert list(d.trials) == [4, 6, 1] and list(d.moments) == [*(2 * a.moments), 0.25]
     assert list(d.hits) == [2, 4, 1] and list(d.ratios) == [160, 140, 1]
+
+
+def test_record_moments(monkeypatch):
+    """A record's moment: X^2 / r (MOMENT 2, the default; 0 where r is), or its estimate X
+    (MOMENT 1)."""
+    x, r = np.array([2.0, 3.0, 0.0, 1.0]), np.array([4.0, 0.5, 2.0, 0.0])
+    assert learned.MOMENT == 2
+    assert list(learned.record_moments(x, r)) == [1.0, 18.0, 0.0, 0.0]
+    monkeypatch.setattr(learned, "MOMENT", 1)
+    assert list(learned.record_moments(x, r)) == list(x)
 
 
 @pytest.mark.parametrize("dense", [True, False])
@@ -170,10 +183,10 @@ def test_nothing_is_recorded_after_the_window(rooms):
     assert r.last_learner._records is None        # the record buffer is freed
 
 
-def test_value_sums_are_the_estimates_and_the_tree_ratios(rooms, monkeypatch):
+def test_moment_sums_are_the_estimates_and_the_tree_ratios(rooms, monkeypatch):
     """With direct lighting, one shadow ray, no MIS and the emitters hidden, a pixel's
-    sample is its next-event estimate: the records' summed estimates are the image's summed
-    luminance. At sample 0 the tables are untrained (every factor 1), so each record's ratio
+    sample is its next-event estimate: at 1 spp the records' summed moments X^2 / r, r = 1,
+    are the image's summed squared luminance. At sample 0 the tables are untrained (every factor 1), so each record's ratio
     of the tree's pmf to the pmf it was chosen with is 1 (to float32 rounding of the
     factor 255 / 255). Without the priming pass, whose samples are not the image's
     (test_priming_records_are_the_trees_samples_at_their_own_index)."""
@@ -184,7 +197,7 @@ def test_value_sums_are_the_estimates_and_the_tree_ratios(rooms, monkeypatch):
     t = r.last_learner.totals()
     lum = res.mean.reshape(-1, 3) @ np.array([0.2126, 0.7152, 0.0722])
     assert lum.sum() > 0
-    np.testing.assert_allclose(t.values.sum(), lum.sum(), rtol=1e-5)
+    np.testing.assert_allclose(t.moments.sum(), (lum * lum).sum(), rtol=1e-5)
     np.testing.assert_allclose(t.ratios, t.trials, rtol=1e-5, atol=0)
     # Later samples are chosen by trained tables: their ratios differ from 1.
     render(rooms, opts, spp=LEARNED_UNTIL, seed=6, renderer=r)
@@ -211,7 +224,7 @@ def test_priming_records_are_the_trees_samples_at_their_own_index(rooms, monkeyp
     lum = tree.run_pass(6, learned.PRIME_SAMPLE, 1, subset).samples.reshape(-1, 3) @ np.array(
         [0.2126, 0.7152, 0.0722])
     assert 0 < t.trials.sum() <= subset.size and lum.sum() > 0
-    np.testing.assert_allclose(t.values.sum(), lum.sum(), rtol=1e-5)
+    np.testing.assert_allclose(t.moments.sum(), (lum * lum).sum(), rtol=1e-5)
     np.testing.assert_allclose(t.ratios, t.trials, rtol=1e-5, atol=0)
     assert res.metadata["learned_updates"][0] == 0
     assert res.metadata["learned_primed_pixels"] == subset.size
