@@ -8,7 +8,7 @@
 #pragma OPENCL EXTENSION cl_khr_fp64 : enable
 
 /* Cells cell0 .. cell0 + cells - 1 of one level. A cell's records are its keys
- * key_first[i] .. key_first[i + 1] - 1 (a group and the sums of the estimates and of the
+ * key_first[i] .. key_first[i + 1] - 1 (a group and the sums of the moments and of the
  * ratios). sums: (chunk, 2, nodes) scratch, the cell's per-node sums, a chunk's worth.
  * Coarser levels (parent_row NULL: the coarsest) write their estimates to est (cells,
  * nodes); the finest (table not NULL) its row of factors and whether it has one (lit):
@@ -16,7 +16,7 @@
  * most its estimate's share of the cell's largest, at least LEARNED_FACTOR_MIN. */
 kernel void learned_level(uint cell0, uint cells, uint nodes,
                           global const uint *key_first, global const uchar *key_group,
-                          global const double *key_value, global const double *key_ratio,
+                          global const double *key_moment, global const double *key_ratio,
                           global const int *group_node, global const int *node_child,
                           global const int *interior, uint num_interior,
                           global const int *parent_row, global const double *above,
@@ -37,7 +37,7 @@ kernel void learned_level(uint cell0, uint cells, uint nodes,
     }
     for (uint k = key_first[i]; k < key_first[i + 1u]; ++k) {
         int x = group_node[key_group[k]];
-        c[x] = key_value[k];
+        c[x] = key_moment[k];
         p[x] = key_ratio[k];
     }
     /* Bottom-up: interior lists the interior nodes deepest first, so both children of a

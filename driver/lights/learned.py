@@ -230,10 +230,9 @@ def make_tables(keys: np.ndarray, moment_sums: np.ndarray, ratio_sums: np.ndarra
     whose samples were blocked gets a small factor. The PRIOR pseudo-samples keep a node of
     few samples near its parent cell's estimate. Stored for the finest cells relative to
     the cell's largest, the byte nearest 255 f_x / max f (factor_thresholds), at least
-    FACTOR_MIN; a cell whose moments
-    are all 0 keeps FACTOR_ONE (the tree's own weights). At most MAX_ROWS cells get rows:
-    those the tree would have sampled most (largest P at the root; the others keep
-    FACTOR_ONE). `device`: a learned_tables.DeviceTables, which makes each level's
+    FACTOR_MIN; a cell whose moments are all 0 keeps FACTOR_ONE (the tree's own weights).
+    At most MAX_ROWS cells get rows: those the tree would have sampled most (largest P at
+    the root; the others keep FACTOR_ONE). `device`: a learned_tables.DeviceTables, which makes each level's
     estimates on an OpenCL device with the same arithmetic (the same tables)."""
     levels = table_levels(keys, moment_sums, ratio_sums, layout)
     if device is not None:

@@ -62,12 +62,12 @@ class DeviceTables:
                             self._buffer(interior.astype(np.int32)), interior.size)
         return self._layout[1:]
 
-    def _launch(self, cell0, cells, nodes, key_first, key_group, key_value, key_ratio,
+    def _launch(self, cell0, cells, nodes, key_first, key_group, key_moment, key_ratio,
                 group_node, node_child, interior, num_interior, parent_row, above, sums,
                 est, table, lit):
         size = max(1, -(-cells // LOCAL_SIZE)) * LOCAL_SIZE
         self.kernel(self.queue, (size,), (LOCAL_SIZE,), np.uint32(cell0), np.uint32(cells),
-                    np.uint32(nodes), key_first, key_group, key_value, key_ratio, group_node,
+                    np.uint32(nodes), key_first, key_group, key_moment, key_ratio, group_node,
                     node_child, interior, np.uint32(num_interior), parent_row, above,
                     np.float64(learned.PRIOR_SAMPLES), self._thresholds, sums, est, table,
                     lit)
@@ -81,7 +81,7 @@ class DeviceTables:
         chunk = max(1, SCRATCH_BYTES // (16 * nodes))
         above = None                     # (cells, est buffer) of the level above
         for level in range(len(levels) - 1, -1, -1):
-            keys, values, ratios = levels[level]
+            keys, moments, ratios = levels[level]
             cells, first, _ = _cell_runs(keys // MAX_GROUPS)
             n = cells.size
             finest = level == 0
@@ -91,7 +91,7 @@ class DeviceTables:
             parent_row = (None if above is None else
                           self._buffer(np.searchsorted(above[0], cells >> 3).astype(np.int32)))
             bufs = [self._buffer(key_first), self._buffer((keys % MAX_GROUPS).astype(np.uint8)),
-                    self._buffer(values.astype(np.float64)),
+                    self._buffer(moments.astype(np.float64)),
                     self._buffer(ratios.astype(np.float64))]
             sums = cl.Buffer(self.ctx, mf.READ_WRITE, 16 * nodes * min(chunk, n))
             if finest:
