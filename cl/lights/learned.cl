@@ -1,8 +1,8 @@
 /* learned: the light tree's descent with each node's importance, down to the tree's cut,
- * multiplied by a factor its shading point's cell has learned: what the cell's next-event
- * samples below that node brought, per unit of the tree's own probability of choosing there
- * (manylights/lights/learned.py says how the factors are made and why the estimator stays
- * unbiased). Sample and pmf walk the
+ * multiplied by a factor its shading point's cell has learned from what the cell's
+ * next-event samples below that node brought, per unit of the tree's own probability of
+ * choosing there (the square root of its second moment: manylights/lights/learned.py says
+ * how the factors are made and why the estimator stays unbiased). Sample and pmf walk the
  * same weights. While the render learns (learned_records is NULL once it has stopped), every
  * sample's outcome is recorded for its cell and its light's group. Needs lights/tree_descent.cl
  * before it; lights/select_one.cl sends the shadow ray. */
