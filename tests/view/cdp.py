@@ -134,4 +134,12 @@ class Browser:
         except subprocess.TimeoutExpired:
             self.proc.kill()
             self.proc.wait()
-        self.profile.cleanup()
+        # Chromium's helper processes can outlive the browser's by a moment and still write
+        # to the profile: a few tries, then leave what remains of the temporary folder.
+        for _ in range(10):
+            try:
+                self.profile.cleanup()
+                return
+            except OSError:
+                await asyncio.sleep(0.2)
+        shutil.rmtree(self.profile.name, ignore_errors=True)
